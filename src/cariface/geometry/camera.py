@@ -1,0 +1,172 @@
+"""Weak-perspective camera: pose parameters, rotations and projection.
+
+Pose vector layout, shape (..., 6), float:
+
+    [s, r_x, r_y, r_z, t_x, t_y]
+
+* ``s``   scale, crop pixels per template unit (> 0).
+* ``r``   axis-angle rotation vector (radians) taking the template frame to the
+          camera frame. Axis-angle is used rather than Euler angles because it
+          has no gimbal lock and is what the network regresses; use
+          :func:`euler_to_matrix` / :func:`matrix_to_euler` for yaw/pitch/roll.
+* ``t``   crop-pixel position (x right, y down) where the template origin lands.
+
+Frames. The template is y up, +z towards the viewer, x to the subject's left
+as seen by the viewer (image right). The image is x right, y down, origin at
+the top-left corner of the crop. **The y flip happens here and only here**, in
+:func:`project`:
+
+    u = t_x + s * (R v)_x
+    v = t_y - s * (R v)_y
+
+Euler convention (degrees or radians, as documented per function):
+``R = R_z(roll) @ R_x(pitch) @ R_y(yaw)``; positive yaw turns the face towards
+image right (the subject's left), positive pitch tilts the chin down... see
+:func:`euler_to_matrix` for the exact signs.
+"""
+
+from __future__ import annotations
+
+import math
+
+import roma
+import torch
+
+POSE_DIM = 6
+
+
+def _check_last(x: torch.Tensor, n: int, name: str) -> None:
+    if not isinstance(x, torch.Tensor):
+        raise ValueError(f"{name} must be a torch.Tensor, got {type(x).__name__}")
+    if x.shape[-1] != n:
+        raise ValueError(f"{name} must have last dimension {n}, got shape {tuple(x.shape)}")
+
+
+def pose_rotation(pose: torch.Tensor) -> torch.Tensor:
+    """Rotation matrices of pose vectors.
+
+    Args:
+        pose: (..., 6) pose vectors (layout in the module docstring).
+    Returns:
+        (..., 3, 3) rotation matrices, template frame -> camera frame.
+    """
+    _check_last(pose, POSE_DIM, "pose")
+    return roma.rotvec_to_rotmat(pose[..., 1:4])
+
+
+def make_pose(scale, rotation: torch.Tensor, translation: torch.Tensor) -> torch.Tensor:
+    """Assemble pose vectors.
+
+    Args:
+        scale: (...,) or float, pixels per template unit.
+        rotation: (..., 3) axis-angle or (..., 3, 3) rotation matrices.
+        translation: (..., 2) crop pixels.
+    Returns:
+        (..., 6) pose vectors.
+    """
+    if rotation.shape[-2:] == (3, 3):
+        rotation = roma.rotmat_to_rotvec(rotation)
+    _check_last(rotation, 3, "rotation")
+    _check_last(translation, 2, "translation")
+    scale = torch.as_tensor(scale, dtype=rotation.dtype, device=rotation.device)
+    scale = scale.expand(rotation.shape[:-1])
+    return torch.cat([scale[..., None], rotation, translation], dim=-1)
+
+
+def project(points: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
+    """Weak-perspective projection into crop pixels.
+
+    Args:
+        points: (B, N, 3) template-frame points, template units.
+        pose: (B, 6) pose vectors.
+    Returns:
+        (B, N, 2) pixel coordinates (x right, y down).
+    """
+    _check_last(points, 3, "points")
+    _check_last(pose, POSE_DIM, "pose")
+    if points.dim() != 3 or pose.dim() != 2 or points.shape[0] != pose.shape[0]:
+        raise ValueError(
+            f"project expects points (B,N,3) and pose (B,6); got {tuple(points.shape)} and {tuple(pose.shape)}"
+        )
+    R = pose_rotation(pose)
+    cam = torch.einsum("bij,bnj->bni", R, points)
+    s = pose[:, 0, None]
+    u = pose[:, None, 4] + s * cam[..., 0]
+    v = pose[:, None, 5] - s * cam[..., 1]  # the one y flip: template y up -> image y down
+    return torch.stack([u, v], dim=-1)
+
+
+def unproject(pixels: torch.Tensor, depth: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
+    """Inverse of :func:`project` given each point's camera-frame depth.
+
+    Args:
+        pixels: (B, N, 2) crop pixels.
+        depth: (B, N) camera-frame z of each point, template units.
+        pose: (B, 6) pose vectors.
+    Returns:
+        (B, N, 3) template-frame points.
+    """
+    _check_last(pixels, 2, "pixels")
+    R = pose_rotation(pose)
+    s = pose[:, 0, None]
+    x = (pixels[..., 0] - pose[:, None, 4]) / s
+    y = -(pixels[..., 1] - pose[:, None, 5]) / s
+    cam = torch.stack([x, y, depth], dim=-1)
+    return torch.einsum("bji,bnj->bni", R, cam)
+
+
+def camera_depth(points: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
+    """Camera-frame z (towards the viewer) of template points: (B,N,3),(B,6) -> (B,N)."""
+    R = pose_rotation(pose)
+    return torch.einsum("bj,bnj->bn", R[:, 2], points)
+
+
+def _axis(angle: torch.Tensor, axis: int) -> torch.Tensor:
+    c, s = torch.cos(angle), torch.sin(angle)
+    o, z = torch.ones_like(angle), torch.zeros_like(angle)
+    if axis == 0:
+        rows = [o, z, z, z, c, -s, z, s, c]
+    elif axis == 1:
+        rows = [c, z, s, z, o, z, -s, z, c]
+    else:
+        rows = [c, -s, z, s, c, z, z, z, o]
+    return torch.stack(rows, dim=-1).reshape(*angle.shape, 3, 3)
+
+
+def euler_to_matrix(yaw: torch.Tensor, pitch: torch.Tensor, roll: torch.Tensor) -> torch.Tensor:
+    """Rotation from yaw, pitch and roll in radians: ``R = R_z(roll) R_x(pitch) R_y(yaw)``.
+
+    Signs (template y up, +z to viewer): positive yaw turns the nose towards
+    +x (image right); positive pitch turns the nose towards -y in the template
+    frame, i.e. the face looks down in the image; positive roll rotates
+    counter-clockwise in the template frame, i.e. clockwise in the image.
+
+    Args:
+        yaw, pitch, roll: (...,) radians.
+    Returns:
+        (..., 3, 3) rotation matrices.
+    """
+    yaw, pitch, roll = torch.broadcast_tensors(*(torch.as_tensor(a) for a in (yaw, pitch, roll)))
+    pitch_m = _axis(-pitch, 0)  # right-handed x rotation by -pitch sends +z (nose) towards -y
+    return _axis(roll, 2) @ pitch_m @ _axis(yaw, 1)
+
+
+def matrix_to_euler(R: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Inverse of :func:`euler_to_matrix` for |pitch| < 90 degrees.
+
+    Args:
+        R: (..., 3, 3) rotation matrices.
+    Returns:
+        yaw, pitch, roll: each (...,) radians.
+    """
+    # R = Rz(c) Rx(-b) Ry(a); its third column's rows and the middle row give the angles.
+    pitch = torch.asin(torch.clamp(R[..., 2, 1], -1.0, 1.0))
+    yaw = torch.atan2(R[..., 2, 0], R[..., 2, 2]) * -1.0
+    yaw = torch.atan2(-R[..., 2, 0], R[..., 2, 2])
+    roll = torch.atan2(-R[..., 0, 1], R[..., 1, 1])
+    return yaw, pitch, roll
+
+
+def degrees(x: float) -> float:
+    """Degrees to radians, for readable configs."""
+    return x * math.pi / 180.0
