@@ -1,0 +1,322 @@
+"""The deformation representation (DR) of meshes that share one template topology.
+
+For vertex i with one-ring N(i) and cotangent weights c_ij, the local transform
+T_i minimises sum_j c_ij |(p_i - p_j) - T_i (q_i - q_j)|^2 (paper Eq. 1; q the
+template, p the deformed mesh). T_i = R_i S_i (polar), and the DR of the vertex
+is ``[r (axis-angle of R), S_xx, S_xy, S_xz, S_yy, S_yz, S_zz]``. The mesh comes
+back from T by one sparse SPD solve (see :mod:`cariface.geometry.laplacian`).
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import NamedTuple
+
+import numpy as np
+import torch
+
+from . import laplacian as lap
+from .rotation import bfs_levels, exp_so3, log_so3, make_consistent, polar
+from .solve import DenseInverse, SparseCholesky, SPDSolver, sparse_matmul, spd_solve
+from .template import Template
+
+DR_DIM = 9
+_SYM = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+
+
+class _DeviceState(NamedTuple):
+    q: torch.Tensor
+    src: torch.Tensor
+    dst: torch.Tensor
+    weight: torch.Tensor
+    d: torch.Tensor
+    gram_inv: torch.Tensor
+    gram: torch.Tensor
+    normal: torch.Tensor
+    keep: torch.Tensor
+    parent: torch.Tensor
+    levels: list
+    face_index: torch.Tensor
+
+
+def sym_to_matrix(s: torch.Tensor) -> torch.Tensor:
+    """Upper-triangle layout (..., 6) ``[xx, xy, xz, yy, yz, zz]`` -> symmetric (..., 3, 3)."""
+    xx, xy, xz, yy, yz, zz = s.unbind(-1)
+    rows = [torch.stack(r, dim=-1) for r in ((xx, xy, xz), (xy, yy, yz), (xz, yz, zz))]
+    return torch.stack(rows, dim=-2)
+
+
+def matrix_to_sym(S: torch.Tensor) -> torch.Tensor:
+    """Symmetric (..., 3, 3) -> upper-triangle layout (..., 6)."""
+    return torch.stack([S[..., a, b] for a, b in _SYM], dim=-1)
+
+
+class DeformationModel(torch.nn.Module):
+    """Encode meshes to DR, decode DR to meshes, combine basis DRs (paper Eqs. 1-4).
+
+    Holds no parameters: everything is a function of the template, kept as
+    float64 per device and built lazily on first use on that device.
+
+    Args:
+        template: the reference mesh (only ``vertices`` and ``faces`` are used).
+        backend: ``"auto"`` (sparse Cholesky on CPU, dense inverse on CUDA),
+            ``"sparse"`` or ``"dense"``.
+        min_weight: cotangent weight clamp, relative to the mean weight.
+        normal_weight: weight of the vertex-normal term used where the plain
+            one-ring fit is ill-conditioned or reflected, relative to the mean
+            edge term of that vertex.
+        max_condition: the plain fit is used only where the one-ring's 3x3
+            Gram matrix has a condition number below this.
+    """
+
+    def __init__(
+        self,
+        template: Template,
+        backend: str = "auto",
+        min_weight: float = 1e-2,
+        normal_weight: float = 0.1,
+        max_condition: float = 1e6,
+    ):
+        super().__init__()
+        if backend not in ("auto", "sparse", "dense"):
+            raise ValueError(f"backend must be 'auto', 'sparse' or 'dense', got {backend!r}")
+        verts = np.asarray(template.vertices, dtype=np.float64)
+        faces = np.asarray(template.faces, dtype=np.int64)
+        self.backend = backend
+        self.num_vertices = int(verts.shape[0])
+        self.faces = faces
+        self.normal_weight = float(normal_weight)
+        self.max_condition = float(max_condition)
+        self.edges = lap.cotangent_edges(verts, faces, min_weight=min_weight)
+        self._verts = verts
+        self._laplacian = lap.laplacian_matrix(self.num_vertices, self.edges)
+        self._d, self._M = lap.rhs_matrices(verts, self.edges)
+        order, parent = lap.bfs_order(self.num_vertices, self.edges)
+        self._parent = parent
+        self._levels = bfs_levels(order, parent)
+        self._pins = np.nonzero(parent < 0)[0]  # one per connected component
+        keep = np.ones(self.num_vertices, dtype=bool)
+        keep[self._pins] = False
+        self._keep = np.nonzero(keep)[0]
+        self._system = self._laplacian[self._keep][:, self._keep].tocsc()
+        e = verts[self.edges.src] - verts[self.edges.dst]
+        gram = np.zeros((self.num_vertices, 3, 3))
+        np.add.at(gram, self.edges.src, self.edges.weight[:, None, None] * e[:, :, None] * e[:, None, :])
+        self._gram = gram
+        self._normals = lap.vertex_normals(verts, faces)
+        self._states: dict = {}
+        self._solvers: dict = {}
+        self._rhs_mats: dict = {}
+
+    # ------------------------------------------------------------------ state
+    def _state(self, device: torch.device) -> _DeviceState:
+        key = str(device)
+        if key not in self._states:
+            t = lambda a, dt=torch.float64: torch.as_tensor(a, dtype=dt, device=device)  # noqa: E731
+            self._states[key] = _DeviceState(
+                q=t(self._verts),
+                src=t(self.edges.src, torch.int64),
+                dst=t(self.edges.dst, torch.int64),
+                weight=t(self.edges.weight),
+                d=t(self._d),
+                gram_inv=t(np.linalg.pinv(self._gram)),
+                gram=t(self._gram),
+                normal=t(self._normals),
+                keep=t(self._keep, torch.int64),
+                parent=t(self._parent, torch.int64),
+                levels=[t(ids, torch.int64) for ids in self._levels],
+                face_index=t(self.faces, torch.int64),
+            )
+        return self._states[key]
+
+    def resolved_backend(self, device: torch.device) -> str:
+        """The solve backend used on ``device`` ("sparse" or "dense")."""
+        if self.backend != "auto":
+            return self.backend
+        return "dense" if torch.device(device).type == "cuda" else "sparse"
+
+    def solver(self, device: torch.device | str = "cpu") -> SPDSolver:
+        """The prefactored reconstruction system on ``device`` (built on first use)."""
+        device = torch.device(device)
+        backend = self.resolved_backend(device)
+        key = (str(device), backend)
+        if key not in self._solvers:
+            cls = SparseCholesky if backend == "sparse" else DenseInverse
+            self._solvers[key] = cls(self._system, device=device)
+        return self._solvers[key]
+
+    def _rhs_matrix(self, device: torch.device, dtype: torch.dtype):
+        key = (str(device), dtype)
+        if key not in self._rhs_mats:
+            def csr(m):
+                m = m.tocsr()
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", UserWarning)  # "CSR support is in beta"
+                    return torch.sparse_csr_tensor(
+                        torch.as_tensor(m.indptr, dtype=torch.int64),
+                        torch.as_tensor(m.indices, dtype=torch.int64),
+                        torch.as_tensor(m.data, dtype=dtype),
+                        size=m.shape,
+                        check_invariants=False,
+                    ).to(device)
+
+            self._rhs_mats[key] = (csr(self._M), csr(self._M.T))
+        return self._rhs_mats[key]
+
+    # ---------------------------------------------------------------- checks
+    def _check_vertices(self, vertices: torch.Tensor, name: str = "vertices") -> torch.Tensor:
+        if not isinstance(vertices, torch.Tensor):
+            raise ValueError(f"{name} must be a torch.Tensor, got {type(vertices).__name__}")
+        if vertices.dim() == 2:
+            vertices = vertices[None]
+        if vertices.dim() != 3 or vertices.shape[1:] != (self.num_vertices, 3):
+            raise ValueError(f"{name} must have shape (B, {self.num_vertices}, 3), got {tuple(vertices.shape)}")
+        if not torch.isfinite(vertices).all():
+            raise ValueError(f"{name} contain NaN or inf")
+        return vertices
+
+    def _check_last(self, x: torch.Tensor, tail: tuple, name: str) -> torch.Tensor:
+        if not isinstance(x, torch.Tensor):
+            raise ValueError(f"{name} must be a torch.Tensor, got {type(x).__name__}")
+        if x.dim() == len(tail) + 1:
+            x = x[None]
+        if tuple(x.shape[1:]) != (self.num_vertices, *tail):
+            raise ValueError(f"{name} must have shape (B, {self.num_vertices}, {', '.join(map(str, tail))}), got {tuple(x.shape)}")
+        return x
+
+    # ---------------------------------------------------------------- encode
+    def fit_transforms(self, vertices: torch.Tensor) -> torch.Tensor:
+        """Per-vertex local transforms of deformed meshes (paper Eq. 1), float64 internally.
+
+        Args:
+            vertices: (B, V, 3) or (V, 3) meshes on the template topology, template units.
+        Returns:
+            (B, V, 3, 3) transforms T_i, in the input dtype.
+        """
+        vertices = self._check_vertices(vertices)
+        st = self._state(vertices.device)
+        p = vertices.to(torch.float64)
+        B, V = p.shape[:2]
+        e_def = p[:, st.src] - p[:, st.dst]  # (B, E, 3)
+        e_ref = st.q[st.src] - st.q[st.dst]  # (E, 3)
+        outer = st.weight[None, :, None, None] * e_def[..., :, None] * e_ref[None, :, None, :]
+        P = torch.zeros(B, V, 3, 3, dtype=p.dtype, device=p.device).index_add_(1, st.src, outer)
+        T = P @ st.gram_inv
+
+        # Where the plain fit is ill-conditioned or reflected, add a normal term:
+        # the template normal (scaled to the one-ring size) should map to the
+        # deformed normal scaled by the one-ring's stretch.
+        ref_len2 = torch.zeros(V, dtype=p.dtype, device=p.device).index_add_(0, st.src, st.weight * (e_ref**2).sum(-1))
+        def_len2 = torch.zeros(B, V, dtype=p.dtype, device=p.device).index_add_(1, st.src, st.weight * (e_def**2).sum(-1))
+        stretch = (def_len2 / ref_len2.clamp_min(1e-300)).sqrt()
+        n_ref = st.normal
+        n_def = self._deformed_normals(p)
+        w = self.normal_weight * ref_len2 / 3.0  # relative to the mean edge term (unit normals)
+        P_reg = P + w[None, :, None, None] * (stretch[..., None, None] * n_def[..., :, None]) * n_ref[None, :, None, :]
+        G_reg = st.gram + w[:, None, None] * n_ref[:, :, None] * n_ref[:, None, :]
+        T_reg = P_reg @ torch.linalg.inv(G_reg)
+        cond = torch.linalg.cond(st.gram)
+        bad = (torch.linalg.det(T) <= 0) | (cond > self.max_condition)[None]
+        return torch.where(bad[..., None, None], T_reg, T).to(vertices.dtype)
+
+    def _deformed_normals(self, p: torch.Tensor) -> torch.Tensor:
+        st = self._state(p.device)
+        f = st.face_index
+        fn = torch.cross(p[:, f[:, 1]] - p[:, f[:, 0]], p[:, f[:, 2]] - p[:, f[:, 0]], dim=-1)
+        n = torch.zeros_like(p)
+        for k in range(3):
+            n.index_add_(1, f[:, k], fn)
+        return n / n.norm(dim=-1, keepdim=True).clamp_min(1e-300)
+
+    def transform_to_dr(self, T: torch.Tensor, consistent: bool = True) -> torch.Tensor:
+        """Polar-decompose transforms into DR vectors.
+
+        Args:
+            T: (B, V, 3, 3) local transforms.
+            consistent: choose each axis-angle's 2 pi branch to agree with its
+                neighbours' (needed once regions rotate by about pi or more).
+        Returns:
+            (B, V, 9) DR in the layout of :mod:`cariface.geometry` (r, then S upper triangle).
+        """
+        T = self._check_last(T, (3, 3), "T")
+        R, S = polar(T.to(torch.float64))
+        r = log_so3(R)
+        if consistent and bool((r.norm(dim=-1) > 0.5 * np.pi).any()):
+            st = self._state(T.device)
+            r = make_consistent(r, None, st.parent, st.levels)
+        return torch.cat([r, matrix_to_sym(S)], dim=-1).to(T.dtype)
+
+    def encode(self, vertices: torch.Tensor) -> torch.Tensor:
+        """Meshes -> DR (paper Eq. 1 and the polar/log map).
+
+        Args:
+            vertices: (B, V, 3) or (V, 3) meshes, template units (any translation).
+        Returns:
+            (B, V, 9) DR, same dtype as the input (computed in float64).
+        """
+        return self.transform_to_dr(self.fit_transforms(vertices).to(torch.float64)).to(vertices.dtype)
+
+    # ---------------------------------------------------------------- decode
+    def dr_to_transform(self, dr: torch.Tensor) -> torch.Tensor:
+        """DR (B, V, 9) -> transforms T = exp(r) S, (B, V, 3, 3)."""
+        dr = self._check_last(dr, (DR_DIM,), "dr")
+        return exp_so3(dr[..., :3]) @ sym_to_matrix(dr[..., 3:])
+
+    def solve(self, T: torch.Tensor) -> torch.Tensor:
+        """Reconstruct vertices from local transforms by one prefactored SPD solve.
+
+        Minimises sum_ij c_ij |(p_i - p_j) - (T_i + T_j)/2 (q_i - q_j)|^2 with one
+        vertex per connected component pinned, then removes the mean.
+
+        Args:
+            T: (B, V, 3, 3) transforms, float32 or float64, any device.
+        Returns:
+            (B, V, 3) vertices centred at the origin, template units, dtype of T;
+            differentiable in T.
+        """
+        T = self._check_last(T, (3, 3), "T")
+        with torch.autocast(device_type=T.device.type, enabled=False):
+            st = self._state(T.device)
+            B, V = T.shape[:2]
+            dtype = T.dtype
+            M, Mt = self._rhs_matrix(T.device, dtype)
+            b1 = torch.einsum("bvac,vc->bva", T, st.d.to(dtype))
+            X = T.permute(1, 3, 2, 0).reshape(3 * V, 3 * B)  # rows (j, c), cols (a, b)
+            b2 = sparse_matmul(M, Mt, X).reshape(V, 3, B)
+            rhs = (0.5 * (b1.permute(1, 2, 0) + b2)).reshape(V, 3 * B)[st.keep]
+            x = spd_solve(rhs, self.solver(T.device))
+            full = torch.zeros(V, 3 * B, dtype=dtype, device=T.device).index_copy(0, st.keep, x)
+            verts = full.reshape(V, 3, B).permute(2, 0, 1)
+            return verts - verts.mean(dim=1, keepdim=True)
+
+    def decode(self, dr: torch.Tensor) -> torch.Tensor:
+        """DR (B, V, 9) -> centred vertices (B, V, 3); ``solve(dr_to_transform(dr))``."""
+        return self.solve(self.dr_to_transform(dr))
+
+    # --------------------------------------------------------------- combine
+    def combine(self, w_R: torch.Tensor, w_S: torch.Tensor, dr_basis: torch.Tensor) -> torch.Tensor:
+        """Paper Eq. 4: T_i(w) = exp(sum_l w_R,l r_l,i) (I + sum_l w_S,l (S_l,i - I)).
+
+        Args:
+            w_R: (B, n) rotation weights.
+            w_S: (B, n) scale/shear weights.
+            dr_basis: (n, V, 9) DRs of the n basis meshes.
+        Returns:
+            (B, V, 3, 3) transforms.
+        """
+        if dr_basis.dim() != 3 or dr_basis.shape[1:] != (self.num_vertices, DR_DIM):
+            raise ValueError(f"dr_basis must have shape (n, {self.num_vertices}, 9), got {tuple(dr_basis.shape)}")
+        n = dr_basis.shape[0]
+        for name, w in (("w_R", w_R), ("w_S", w_S)):
+            if w.dim() != 2 or w.shape[1] != n:
+                raise ValueError(f"{name} must have shape (B, {n}), got {tuple(w.shape)}")
+        r = torch.einsum("bn,nvk->bvk", w_R, dr_basis[..., :3])
+        eye = torch.tensor([1.0, 0, 0, 1, 0, 1], dtype=dr_basis.dtype, device=dr_basis.device)
+        s = eye + torch.einsum("bn,nvk->bvk", w_S, dr_basis[..., 3:] - eye)
+        return exp_so3(r) @ sym_to_matrix(s)
+
+    def identity_dr(self, batch: int = 1, dtype=torch.float32, device="cpu") -> torch.Tensor:
+        """The DR of the template itself: r = 0, S = I; (batch, V, 9)."""
+        dr = torch.zeros(batch, self.num_vertices, DR_DIM, dtype=dtype, device=device)
+        dr[..., 3] = dr[..., 6] = dr[..., 8] = 1.0
+        return dr

@@ -1,0 +1,76 @@
+"""so(3) exp/log and the polar decomposition (thin wrappers over roma/torch)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import roma
+import torch
+
+
+def exp_so3(r: torch.Tensor) -> torch.Tensor:
+    """Axis-angle (..., 3) radians -> rotation matrices (..., 3, 3); any angle, finite gradients at 0."""
+    return roma.rotvec_to_rotmat(r)
+
+
+def log_so3(R: torch.Tensor) -> torch.Tensor:
+    """Rotation matrices (..., 3, 3) -> principal axis-angle (..., 3), angle in [0, pi]."""
+    return roma.rotmat_to_rotvec(R)
+
+
+def polar(T: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Polar decomposition T = R S with R a rotation and S symmetric.
+
+    For det T > 0, S is positive definite. For det T <= 0 (a reflected local
+    fit) R is still the closest rotation and S = R^T T has a negative
+    eigenvalue; callers are expected to avoid such fits.
+
+    Args:
+        T: (..., 3, 3) matrices.
+    Returns:
+        R: (..., 3, 3) rotations; S: (..., 3, 3) symmetric.
+    """
+    R = roma.special_procrustes(T)
+    S = R.transpose(-1, -2) @ T
+    S = 0.5 * (S + S.transpose(-1, -2))
+    return R, S
+
+
+def make_consistent(r: torch.Tensor, order, parent: torch.Tensor, levels: list[torch.Tensor]) -> torch.Tensor:
+    """Choose, per vertex, the 2 pi branch of its axis-angle closest to its BFS parent's.
+
+    The principal log jumps from theta r_hat to (theta - 2 pi) r_hat as a region's
+    rotation crosses pi; neighbouring DR vectors then differ by about 2 pi even
+    though the rotations are close, which breaks interpolation and PCA. Walking
+    a spanning tree and picking among r + 2 pi k r_hat (k in -1, 0, 1) the
+    candidate nearest to the parent's choice removes those jumps. The rotation
+    matrices are unchanged.
+
+    Args:
+        r: (B, V, 3) principal axis-angles.
+        order, parent: from :func:`cariface.geometry.laplacian.bfs_order`.
+        levels: list of (n_l,) int64 vertex ids per BFS depth (depth >= 1).
+    Returns:
+        (B, V, 3) axis-angles of the same rotations.
+    """
+    theta = r.norm(dim=-1, keepdim=True)
+    axis = r / theta.clamp_min(1e-12)
+    out = r.clone()
+    ks = torch.tensor([-1.0, 0.0, 1.0], dtype=r.dtype, device=r.device)
+    for ids in levels:
+        par = parent[ids]
+        cand = r[:, ids, None, :] + (2 * math.pi) * ks[None, None, :, None] * axis[:, ids, None, :]
+        dist = (cand - out[:, par, None, :]).norm(dim=-1)
+        best = dist.argmin(dim=-1)
+        out[:, ids] = torch.gather(cand, 2, best[..., None, None].expand(-1, -1, 1, 3)).squeeze(2)
+    return out
+
+
+def bfs_levels(order: np.ndarray, parent: np.ndarray) -> list[np.ndarray]:
+    """Group a BFS order into depth levels (depth >= 1), each (n_l,) int64."""
+    depth = np.zeros(len(order), dtype=np.int64)
+    for v in order:
+        if parent[v] >= 0:
+            depth[v] = depth[parent[v]] + 1
+    return [np.nonzero(depth == d)[0] for d in range(1, depth.max() + 1)] if len(order) else []
