@@ -58,3 +58,11 @@ def reference_template():
     from cariface.geometry import load_template
 
     return load_template(path.parent)
+
+
+@pytest.fixture(scope="session")
+def bfm_template():
+    """The built-in template (fetched and cached on first use)."""
+    from cariface.geometry import load_template
+
+    return load_template("bfm")

@@ -68,20 +68,36 @@ def test_nonrigid_round_trip_on_cap(cap_template, cap_dm, name):
     assert rms <= 1e-3 and mx <= 5e-3, (rms, mx)
 
 
+@pytest.mark.parametrize("which", ["bfm", "reference"])
 @pytest.mark.parametrize("name", ["nose x2", "jaw x1.5", "cheek 40deg", "bumps", "all"])
-def test_nonrigid_round_trip_on_reference_template(reference_template, name):
-    dm = _reference_dm(reference_template)
-    rms, mx = _check_round_trip(dm, _deformations(reference_template, 2890)[name])
+def test_nonrigid_round_trip_on_face_templates(request, which, name):
+    tpl = request.getfixturevalue(f"{which}_template")
+    dm = _cached_dm(which, tpl)
+    nose = 2890 if which == "reference" else int(tpl.landmarks[30])
+    rms, mx = _check_round_trip(dm, _deformations(tpl, nose)[name])
     assert rms <= 1e-3 and mx <= 5e-3, (rms, mx)
+
+
+@pytest.mark.parametrize("which", ["bfm", "reference"])
+def test_face_templates_encode_to_identity_and_recover_linear_maps(request, which):
+    tpl = request.getfixturevalue(f"{which}_template")
+    dm = _cached_dm(which, tpl)
+    v = torch.tensor(tpl.vertices)
+    assert torch.allclose(dm.encode(v), dm.identity_dr(1, torch.float64), atol=1e-8, rtol=0)
+    assert np.abs(dm.decode(dm.encode(v))[0].numpy() - _centred(tpl.vertices)).max() < 1e-8
+    A = Rotation.from_rotvec([-0.3, 0.9, 0.2]).as_matrix() @ np.diag([1.4, 0.7, 1.1])
+    target = tpl.vertices @ A.T
+    out = dm.decode(dm.encode(torch.tensor(target)))[0].numpy()
+    assert np.linalg.norm(out - _centred(target)) / np.linalg.norm(_centred(target)) < 1e-6
 
 
 _DM_CACHE: dict = {}
 
 
-def _reference_dm(tpl):
-    if "ref" not in _DM_CACHE:
-        _DM_CACHE["ref"] = DeformationModel(tpl)
-    return _DM_CACHE["ref"]
+def _cached_dm(key, tpl):
+    if key not in _DM_CACHE:
+        _DM_CACHE[key] = DeformationModel(tpl)
+    return _DM_CACHE[key]
 
 
 def test_axis_angles_stay_consistent_past_pi(cap_template, cap_dm):

@@ -19,10 +19,8 @@ the top-left corner of the crop. **The y flip happens here and only here**, in
     u = t_x + s * (R v)_x
     v = t_y - s * (R v)_y
 
-Euler convention (degrees or radians, as documented per function):
-``R = R_z(roll) @ R_x(pitch) @ R_y(yaw)``; positive yaw turns the face towards
-image right (the subject's left), positive pitch tilts the chin down... see
-:func:`euler_to_matrix` for the exact signs.
+Euler convention (radians): ``R = R_z(roll) @ R_x(pitch) @ R_y(yaw)``; see
+:func:`euler_to_matrix` for the signs.
 """
 
 from __future__ import annotations
@@ -59,12 +57,13 @@ def make_pose(scale, rotation: torch.Tensor, translation: torch.Tensor) -> torch
 
     Args:
         scale: (...,) or float, pixels per template unit.
-        rotation: (..., 3) axis-angle or (..., 3, 3) rotation matrices.
+        rotation: (..., 3) axis-angle or (..., 3, 3) rotation matrices (told apart by
+            having one more dimension than ``translation``).
         translation: (..., 2) crop pixels.
     Returns:
         (..., 6) pose vectors.
     """
-    if rotation.shape[-2:] == (3, 3):
+    if rotation.dim() == translation.dim() + 1:  # matrices; (B,3) alone would be ambiguous at B = 3
         rotation = roma.rotmat_to_rotvec(rotation)
     _check_last(rotation, 3, "rotation")
     _check_last(translation, 2, "translation")
@@ -147,8 +146,7 @@ def euler_to_matrix(yaw: torch.Tensor, pitch: torch.Tensor, roll: torch.Tensor) 
         (..., 3, 3) rotation matrices.
     """
     yaw, pitch, roll = torch.broadcast_tensors(*(torch.as_tensor(a) for a in (yaw, pitch, roll)))
-    pitch_m = _axis(-pitch, 0)  # right-handed x rotation by -pitch sends +z (nose) towards -y
-    return _axis(roll, 2) @ pitch_m @ _axis(yaw, 1)
+    return _axis(roll, 2) @ _axis(pitch, 0) @ _axis(yaw, 1)
 
 
 def matrix_to_euler(R: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -159,9 +157,8 @@ def matrix_to_euler(R: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.
     Returns:
         yaw, pitch, roll: each (...,) radians.
     """
-    # R = Rz(c) Rx(-b) Ry(a); its third column's rows and the middle row give the angles.
+    # Rz leaves the third row alone: R[2] = (-cos p sin y, sin p, cos p cos y); column 1 gives roll.
     pitch = torch.asin(torch.clamp(R[..., 2, 1], -1.0, 1.0))
-    yaw = torch.atan2(R[..., 2, 0], R[..., 2, 2]) * -1.0
     yaw = torch.atan2(-R[..., 2, 0], R[..., 2, 2])
     roll = torch.atan2(-R[..., 0, 1], R[..., 1, 1])
     return yaw, pitch, roll

@@ -1,0 +1,119 @@
+"""Writes a run's test outputs when testing ends.
+
+Into ``output_dir`` (the run directory):
+``metrics.json``        every ``test/...`` figure (means, AUC, failure rates,
+                        vertex RMSE) plus the same figures of the mean-shape
+                        baseline under ``baseline/mean_shape/...``;
+``test_per_image.csv``  one row per test image (model and baseline errors);
+``ced.png``             CED of the model vs the mean-shape baseline (inter-ocular NME);
+``test_grid.png``       test crops with GT (green) and predicted (red)
+                        landmarks and the projected mesh.
+Figures come from :mod:`cariface.eval`; the module collects predictions in
+``pl_module.test_outputs`` (see ``CariFaceModule.on_test_epoch_end``).
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+
+def _plain(x):
+    try:
+        from omegaconf import DictConfig, ListConfig, OmegaConf
+
+        if isinstance(x, (DictConfig, ListConfig)):
+            return OmegaConf.to_container(x, resolve=True)
+    except ImportError:  # pragma: no cover
+        pass
+    return x
+
+
+def test_figures(outputs: dict[str, Any], auc_threshold=None, failure_threshold=None) -> tuple[dict, dict]:
+    """Metrics and per-image columns of the model and the mean-shape baseline.
+
+    Args:
+        outputs: ``CariFaceModule.test_outputs``: pred, gt (N,68,2) crop pixels,
+            vertex_rmse (N,) (NaN without mesh), names, template_landmarks_3d (68,3).
+        auc_threshold, failure_threshold: passed to ``cariface.eval.metrics.summarize``.
+    Returns:
+        (metrics {key: float}, per-image columns {key: (N,)}).
+    """
+    from cariface.eval.baselines import mean_shape_baseline
+    from cariface.eval.metrics import landmark_errors, summarize
+
+    gt = outputs["gt"]
+    errs = landmark_errors(outputs["pred"], gt)
+    base = landmark_errors(mean_shape_baseline(outputs["template_landmarks_3d"], gt), gt)
+    metrics = summarize(errs, "test/", auc_threshold, failure_threshold)
+    metrics.update(summarize(base, "baseline/mean_shape/", auc_threshold, failure_threshold))
+    vr = np.asarray(outputs["vertex_rmse"], dtype=np.float64)
+    if np.isfinite(vr).any():
+        metrics["test/vertex_rmse"] = float(np.nanmean(vr))
+        metrics["test/num_meshes"] = float(np.isfinite(vr).sum())
+    cols = dict(errs)
+    cols["vertex_rmse"] = vr
+    cols.update({f"baseline_{k}": v for k, v in base.items()})
+    return metrics, cols
+
+
+class TestReport(L.Callback):
+    """Writes metrics.json, the per-image CSV, the CED plot and the image grid after testing.
+
+    Args:
+        output_dir: folder to write into (the Hydra run dir); None: ``trainer.default_root_dir``.
+        auc_threshold, failure_threshold: thresholds for AUC / failure rate
+            (None: cariface.eval defaults; a number, list or per-key dict).
+        ced_threshold: x-axis end of the CED plot (inter-ocular NME).
+        grid_images: at most this many images in ``test_grid.png`` (0 disables the grid).
+        extra: additional flat metrics to store (e.g. the checkpoint path).
+    """
+
+    __test__ = False  # not a pytest class
+
+    def __init__(self, output_dir: str | None = None, auc_threshold=None, failure_threshold=None,
+                 ced_threshold: float = 0.1, grid_images: int = 16, extra: dict | None = None):
+        self.output_dir = output_dir
+        self.auc_threshold = _plain(auc_threshold)
+        self.failure_threshold = _plain(failure_threshold)
+        self.ced_threshold = float(ced_threshold)
+        self.grid_images = int(grid_images)
+        self.extra = dict(_plain(extra) or {})
+        self.metrics: dict[str, float] = {}
+
+    def on_test_end(self, trainer, pl_module) -> None:
+        if not trainer.is_global_zero:
+            return
+        outputs = getattr(pl_module, "test_outputs", None)
+        if not outputs:
+            log.warning("TestReport: the module collected no test outputs; nothing written")
+            return
+        from cariface.eval.report import write_metrics_json, write_per_image_csv
+
+        out = Path(self.output_dir or trainer.default_root_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        metrics, cols = test_figures(outputs, self.auc_threshold, self.failure_threshold)
+        metrics.update(self.extra)
+        self.metrics = metrics
+        write_metrics_json(out / "metrics.json", metrics)
+        write_per_image_csv(out / "test_per_image.csv", outputs["names"], cols)
+        try:  # figures are a bonus: a plotting failure must not lose the metrics
+            from cariface.eval.plots import draw_landmarks_grid, plot_ced
+
+            plot_ced({"model": cols["nme_iod"], "mean shape (GT box)": cols["baseline_nme_iod"]},
+                     out / "ced.png", self.ced_threshold, key="nme_iod")
+            if self.grid_images > 0 and "images" in outputs:
+                n = min(self.grid_images, len(outputs["images"]))
+                labels = [f"{100 * e:.1f}%" for e in cols["nme_iod"][:n]]
+                draw_landmarks_grid(outputs["images"][:n], outputs["gt"][:n], outputs["pred"][:n],
+                                    out / "test_grid.png", mesh_points=outputs["mesh_2d"][:n],
+                                    faces=outputs["faces"], max_images=n, labels=labels)
+        except Exception as exc:  # noqa: BLE001
+            log.warning("TestReport: figures not written (%s: %s)", type(exc).__name__, exc)
+        log.info("test report written to %s", out)

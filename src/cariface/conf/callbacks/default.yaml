@@ -1,0 +1,23 @@
+model_checkpoint:
+  _target_: lightning.pytorch.callbacks.ModelCheckpoint
+  dirpath: ${paths.output_dir}/checkpoints
+  filename: best-step{step:06d}
+  monitor: val/nme_iod
+  mode: min
+  save_top_k: 1
+  save_last: true
+  auto_insert_metric_name: false
+  every_n_train_steps: null
+lambda_schedule:
+  _target_: cariface.callbacks.lambda_schedule.LambdaSchedule
+  lambda_ver: 1.0
+  lambda_lan_start: 1.0e-5
+  lambda_lan_end: 1.0e-3
+  switch_step: 1000
+test_report:
+  _target_: cariface.callbacks.test_report.TestReport
+  output_dir: ${paths.output_dir}
+  auc_threshold: ${metrics.auc_threshold}
+  failure_threshold: ${metrics.failure_threshold}
+  ced_threshold: ${metrics.ced_threshold}
+  grid_images: 16

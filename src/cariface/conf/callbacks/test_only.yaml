@@ -1,0 +1,7 @@
+test_report:
+  _target_: cariface.callbacks.test_report.TestReport
+  output_dir: ${paths.output_dir}
+  auc_threshold: ${metrics.auc_threshold}
+  failure_threshold: ${metrics.failure_threshold}
+  ced_threshold: ${metrics.ced_threshold}
+  grid_images: 16

@@ -1,0 +1,25 @@
+# python -m cariface.evaluate ckpt_path=CKPT [data=release data.root=DIR] [model.silhouette_update=false]
+defaults:
+  - data: synthetic
+  - trainer: default
+  - logger: none
+  - callbacks: test_only
+  - paths: default
+  - hydra: default
+  - launcher: local
+  - _self_
+  - optional local: default
+
+task_name: evaluate
+seed: 0
+template: dataset          # the checkpoint carries its own template; this one only serves the data module
+ckpt_path: ???
+model:                     # overrides applied to the checkpoint's hyper-parameters
+  silhouette_update: null  # null: as trained; true/false to change
+metrics:
+  auc_threshold: null
+  failure_threshold: null
+  ced_threshold: 0.1
+
+data:
+  template: ${template}

@@ -1,0 +1,30 @@
+# @package _global_
+# The full method of the paper: ResNet-34 at 224, PCA-initialised decoder, silhouette
+# update, Adam lr 1e-4, batch 32, 2K steps, lambda_lan 1e-5 -> 1e-3 at step 1K.
+# python -m cariface.train +experiment=paper
+defaults:
+  - override /data: synthetic
+  - override /model: default
+  - override /trainer: default
+
+task_name: paper
+data:
+  use_augmented: true
+  batch_size: 32
+  image_size: 224
+model:
+  encoder:
+    arch: resnet34
+  pca_init: true
+  silhouette_update: true
+  optimizer:
+    lr: 1.0e-4
+trainer:
+  max_steps: 2000
+  precision: 32-true
+callbacks:
+  lambda_schedule:
+    lambda_ver: 1.0
+    lambda_lan_start: 1.0e-5
+    lambda_lan_end: 1.0e-3
+    switch_step: 1000

@@ -1,0 +1,17 @@
+# @package _global_
+# Each multirun job becomes a SLURM job (hydra-submitit-launcher; pip install cariface[slurm]).
+# Fill in partition/account for your cluster, e.g. in conf/local/default.yaml.
+defaults:
+  - override /hydra/launcher: submitit_slurm
+hydra:
+  launcher:
+    timeout_min: 240
+    nodes: 1
+    tasks_per_node: 1
+    gpus_per_node: 1
+    cpus_per_task: 8
+    mem_gb: 32
+    partition: null
+    account: null
+    array_parallelism: 16
+    submitit_folder: ${hydra.sweep.dir}/.submitit/%j

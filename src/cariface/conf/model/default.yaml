@@ -1,0 +1,24 @@
+# The paper's network (cariface.model.module.CariFaceModule). docs/training.md
+_target_: cariface.model.module.CariFaceModule
+template: ${template}
+image_size: ${data.image_size}
+encoder:
+  arch: resnet34           # resnet18 | resnet34 | resnet50
+  weights: null            # null: random init; imagenet: torchvision weights, only from the local torch cache
+shape_dim: 210
+decoder_hidden: [300, 500] # the last size is the PCA basis size
+pca_init: true             # last decoder layer = DR PCA of the training meshes (components * sqrt(variance))
+pca:                       # settings of that PCA (cariface.model.pca.load_or_build_pca)
+  num_components: 500
+  max_meshes: 2000         # at most this many training meshes enter the PCA
+silhouette_update: true
+lambda_ver: 1.0            # the LambdaSchedule callback sets both weights every step
+lambda_lan: 1.0e-5
+loss_reduction: sum        # sum over points then mean over the batch (paper balance) | mean
+optimizer:
+  _target_: torch.optim.Adam
+  _partial_: true
+  lr: 1.0e-4
+solver_backend: auto
+box_fill: 0.8333333333     # landmark box / crop side at pose zero (the data crop uses 1/1.2)
+test_keep_images: 16

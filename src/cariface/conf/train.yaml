@@ -1,0 +1,28 @@
+# python -m cariface.train [+experiment=NAME] [group=option ...] [key=value ...]
+# Groups: data model trainer logger callbacks paths hydra launcher (+experiment).
+defaults:
+  - data: synthetic
+  - model: default
+  - trainer: default
+  - logger: wandb
+  - callbacks: default
+  - paths: default
+  - hydra: default
+  - launcher: local
+  - _self_
+  - optional local: default   # conf/local/default.yaml (gitignored): machine-specific settings
+
+task_name: train
+seed: 0
+template: bfm              # shared by data and model: "bfm", a CaricatureFace folder, a mean_face.obj path
+ckpt_path: null            # resume training from this checkpoint
+resume: null               # auto: resume from <run dir>/checkpoints/last.ckpt when it exists
+train: true
+test: true                 # after training, test the best checkpoint (val/nme_iod)
+metrics:                   # thresholds for AUC / failure rate (null: cariface.eval defaults)
+  auc_threshold: null
+  failure_threshold: null
+  ced_threshold: 0.1
+
+data:
+  template: ${template}

@@ -1,0 +1,6 @@
+defaults:
+  - default
+accelerator: gpu
+devices: 2
+strategy: ddp
+sync_batchnorm: true

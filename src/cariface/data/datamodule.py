@@ -1,0 +1,319 @@
+"""``CariDataModule``: the LightningDataModule behind ``conf/data/*.yaml``."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import lightning as L
+from torch.utils.data import DataLoader
+
+from .dataset import CariDataset, SampleOptions
+from .formats import SampleRecord, check_vertex_file, hash_split, read_caricature_data, read_release
+from .transforms import AugmentConfig
+
+log = logging.getLogger(__name__)
+
+SOURCES = ("synthetic", "release", "caricature_data")
+
+
+def _plain(x):
+    """OmegaConf containers -> plain Python (Hydra passes DictConfig for nested blocks)."""
+    try:
+        from omegaconf import DictConfig, ListConfig, OmegaConf
+
+        if isinstance(x, (DictConfig, ListConfig)):
+            return OmegaConf.to_container(x, resolve=True)
+    except ImportError:  # pragma: no cover
+        pass
+    return x
+
+
+def _worker_init(_worker_id: int) -> None:
+    # OpenCV's own thread pool inside forked loader workers oversubscribes the
+    # cores and can dead-lock; the workers already run in parallel.
+    import cv2
+
+    cv2.setNumThreads(0)
+
+
+class CariDataModule(L.LightningDataModule):
+    """Train / val / test loaders for the synthetic world, the CaricatureFace release or Caricature-Data.
+
+    Batches are dicts (docs/architecture.md): ``image`` (B, 3, S, S) float32 ImageNet-normalised,
+    ``landmarks`` (B, 68, 2) float32 crop pixels, ``vertices`` (B, V, 3) float32 canonical frame
+    (zeros where absent), ``has_vertices`` (B,) bool, ``name`` list[str], ``domain`` list[str],
+    ``crop`` (B, 4) float32 ``[x0, y0, side, scale]`` in original-image pixels.
+
+    Args:
+        source: "synthetic" | "release" | "caricature_data".
+        root: dataset folder (release / caricature_data; for synthetic it overrides the generated one).
+        synthetic: settings passed to ``cariface.synth.ensure_dataset`` (source "synthetic").
+        cache_root: cache folder for ``ensure_dataset`` (None: its default).
+        template: ``Template``, a spec for ``load_template`` ("bfm", a folder, an .obj path),
+            "dataset" (``ROOT/template`` when it exists, else none) or None.
+        use_augmented: keep training samples whose domain is "augmented" (paper ablation 1).
+        batch_size, eval_batch_size: loader batch sizes (eval_batch_size None: batch_size).
+        num_workers: loader worker processes.
+        image_size: crop side S in pixels.
+        crop_scale: crop side / larger side of the landmarks' bounding box.
+        crop_jitter: training crop centre jitter, fraction of the side.
+        crop_scale_jitter: training crop side jitter, relative.
+        crop_mode: "landmarks" (the paper's crop) or "full" (whole image, for pre-cropped sets).
+        border: "replicate" | "constant" | "reflect" fill outside the image.
+        flip_prob: probability of a horizontal flip in training.
+        augment: the augmentation block (see ``AugmentConfig``); None or ``enabled: false`` disables it.
+        on_bad_sample: "error" raises on a bad sample, "skip" leaves it out and counts it.
+        val_fraction: share of training samples held out for validation (hash of the name).
+        test_fraction: share of Caricature-Data samples in the test split when there is no test list.
+        test_list: optional Caricature-Data test list file.
+        pin_memory: DataLoader pin_memory.
+    """
+
+    def __init__(
+        self,
+        source: str = "synthetic",
+        root: str | None = None,
+        synthetic: dict | None = None,
+        cache_root: str | None = None,
+        template=None,
+        use_augmented: bool = True,
+        batch_size: int = 32,
+        eval_batch_size: int | None = None,
+        num_workers: int = 0,
+        image_size: int = 224,
+        crop_scale: float = 1.2,
+        crop_jitter: float = 0.05,
+        crop_scale_jitter: float = 0.0,
+        crop_mode: str = "landmarks",
+        border: str = "replicate",
+        flip_prob: float = 0.0,
+        augment: dict | None = None,
+        on_bad_sample: str = "error",
+        val_fraction: float = 0.05,
+        test_fraction: float = 0.2,
+        test_list: str | None = None,
+        pin_memory: bool = False,
+    ):
+        super().__init__()
+        if source not in SOURCES:
+            raise ValueError(f"data source must be one of {SOURCES}, got {source!r}")
+        if source != "synthetic" and root is None:
+            raise ValueError(f"data source {source!r} needs a root folder (data.root=...)")
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        self.source = source
+        self._root = None if root is None else Path(root).expanduser()
+        self.synthetic = dict(_plain(synthetic) or {})
+        self.cache_root = cache_root
+        self._template_spec = _plain(template)
+        self._template = None
+        self._template_loaded = False
+        self.use_augmented = bool(use_augmented)
+        self.batch_size = int(batch_size)
+        self.eval_batch_size = int(eval_batch_size or batch_size)
+        self.num_workers = int(num_workers)
+        aug = _plain(augment)
+        self.train_options = SampleOptions(
+            image_size=int(image_size),
+            crop_scale=float(crop_scale),
+            crop_jitter=float(crop_jitter),
+            crop_scale_jitter=float(crop_scale_jitter),
+            crop_mode=crop_mode,
+            border=border,
+            flip_prob=float(flip_prob),
+            augment=None if aug is None else AugmentConfig.from_dict(aug),
+            on_bad_sample=on_bad_sample,
+        )
+        self.eval_options = SampleOptions(
+            image_size=int(image_size), crop_scale=float(crop_scale), crop_mode=crop_mode, border=border,
+            on_bad_sample=on_bad_sample,
+        )
+        if not 0.0 <= val_fraction < 1.0:
+            raise ValueError(f"val_fraction must be in [0, 1), got {val_fraction}")
+        self.val_fraction = float(val_fraction)
+        self.test_fraction = float(test_fraction)
+        self.test_list = test_list
+        self.pin_memory = bool(pin_memory)
+        self.on_bad_sample = on_bad_sample
+        self.skipped: list[str] = []
+        self.train_set: CariDataset | None = None
+        self.val_set: CariDataset | None = None
+        self.test_set: CariDataset | None = None
+        self._num_vertices: int | None = None
+
+    # ------------------------------------------------------------------ dataset location and template
+
+    @property
+    def root(self) -> Path:
+        """The dataset folder; for the synthetic source it is generated (once, cached) on first use."""
+        if self._root is None:
+            try:
+                from cariface.synth import ensure_dataset
+            except ImportError as err:
+                raise ImportError(
+                    "data source 'synthetic' needs cariface.synth.ensure_dataset, which is not available"
+                ) from err
+            self._root = Path(ensure_dataset(self.synthetic, cache_root=self.cache_root))
+        return self._root
+
+    def prepare_data(self) -> None:
+        """Generate the synthetic dataset if needed (runs on one process only)."""
+        if self.source == "synthetic":
+            _ = self.root
+
+    @property
+    def template(self):
+        """The ``Template`` used for flips and meshes, or None (e.g. Caricature-Data without a template)."""
+        if not self._template_loaded:
+            spec = self._template_spec
+            if spec is None or (isinstance(spec, str) and spec.lower() in ("none", "null", "")):
+                tpl = None
+            elif isinstance(spec, str):
+                if spec == "dataset":
+                    folder = self.root / "template"
+                    tpl = _load_template(folder) if folder.is_dir() else None
+                else:
+                    tpl = _load_template(spec)
+            else:
+                tpl = spec  # a Template object passed in code
+            self._template = tpl
+            self._template_loaded = True
+        return self._template
+
+    @property
+    def num_vertices(self) -> int:
+        """V of the meshes: the template's, else the first vertex file's, else 0."""
+        if self._num_vertices is None:
+            tpl = self.template
+            if tpl is not None:
+                self._num_vertices = int(tpl.vertices.shape[0])
+            else:
+                self._num_vertices = self._infer_num_vertices()
+        return self._num_vertices
+
+    def _infer_num_vertices(self) -> int:
+        if self.source == "caricature_data":
+            return 0
+        vlist = self.root / "train_vertex.txt"
+        if not vlist.is_file():
+            vlist = self.root / "test_vertex.txt"
+        if not vlist.is_file():
+            return 0
+        for line in vlist.read_text().splitlines():
+            if line.strip():
+                p = Path(line.strip())
+                return max(check_vertex_file(p if p.is_absolute() else vlist.parent / p, None), 0)
+        return 0
+
+    # ------------------------------------------------------------------ splits
+
+    def _read(self, split: str) -> list[SampleRecord]:
+        if self.source == "caricature_data":
+            recs, skipped = read_caricature_data(
+                self.root, split, self.test_fraction, self.test_list, self.on_bad_sample
+            )
+        else:
+            recs, skipped = read_release(
+                self.root, split, self.on_bad_sample, self.num_vertices or None, domain=self.source
+            )
+        if skipped:
+            self.skipped.extend(f"{split}/{s}" for s in skipped)
+            log.warning(
+                "%s split of %s: skipped %d bad sample(s), e.g. %s", split, self.root, len(skipped),
+                "; ".join(skipped[:3]),
+            )
+        return recs
+
+    @property
+    def num_skipped(self) -> int:
+        """Samples left out at setup (bad landmark/vertex files) with ``on_bad_sample: skip``.
+
+        Images are read lazily; those that fail later are in each dataset's ``bad_images``.
+        """
+        return len(self.skipped)
+
+    def _dataset(self, records, options) -> CariDataset:
+        tpl = self.template
+        mirror = None if tpl is None else getattr(tpl, "mirror", None)
+        return CariDataset(records, options, self.num_vertices, mirror)
+
+    def setup(self, stage: str | None = None) -> None:
+        """Read the list/landmark files of the splits ``stage`` needs ("fit", "validate", "test", "predict")."""
+        if stage in (None, "fit", "validate") and self.train_set is None:
+            recs = self._read("train")
+            if not recs:
+                raise ValueError(f"no training samples found in {self.root}")
+            is_val = hash_split([r.name for r in recs], self.val_fraction, salt="val:")
+            val = [r for r, v in zip(recs, is_val) if v]
+            train = [r for r, v in zip(recs, is_val) if not v]
+            # Validation is carved before the ablation filter so that both arms
+            # of the use_augmented ablation are validated on the same samples.
+            if not self.use_augmented:
+                before = len(train)
+                train = [r for r in train if r.domain != "augmented"]
+                log.info("use_augmented=false: dropped %d augmented training samples", before - len(train))
+                if not train:
+                    raise ValueError(f"no training samples left in {self.root} after dropping domain 'augmented'")
+            self.train_set = self._dataset(train, self.train_options)
+            self.val_set = self._dataset(val, self.eval_options) if val else None
+        if stage in (None, "test", "predict", "fit", "validate") and self.test_set is None:
+            try:
+                test = self._read("test")
+            except FileNotFoundError:
+                if stage in ("test", "predict"):
+                    raise
+                test = []
+            self.test_set = self._dataset(test, self.eval_options) if test else None
+
+    # ------------------------------------------------------------------ loaders
+
+    def _loader(self, ds: CariDataset, train: bool) -> DataLoader:
+        bs = self.batch_size if train else self.eval_batch_size
+        return DataLoader(
+            ds,
+            batch_size=bs,
+            shuffle=train,
+            # Keep every batch full in training (BatchNorm dislikes size-1 batches),
+            # unless the set is smaller than one batch.
+            drop_last=train and len(ds) > bs,
+            num_workers=self.num_workers,
+            persistent_workers=self.num_workers > 0,
+            pin_memory=self.pin_memory,
+            worker_init_fn=_worker_init if self.num_workers > 0 else None,
+        )
+
+    def train_dataloader(self) -> DataLoader:
+        if self.train_set is None:
+            self.setup("fit")
+        return self._loader(self.train_set, True)
+
+    def val_dataloader(self) -> DataLoader:
+        """Validation split; the test split when ``val_fraction`` left no validation samples."""
+        if self.train_set is None:
+            self.setup("validate")
+        ds = self.val_set or self.test_set
+        if ds is None:
+            raise ValueError(f"no validation samples: raise val_fraction or add a test split to {self.root}")
+        return self._loader(ds, False)
+
+    def test_dataloader(self) -> DataLoader:
+        if self.test_set is None:
+            self.setup("test")
+        if self.test_set is None:
+            raise ValueError(f"no test samples in {self.root}")
+        return self._loader(self.test_set, False)
+
+    def predict_dataloader(self) -> DataLoader:
+        return self.test_dataloader()
+
+
+def _load_template(spec):
+    try:
+        from cariface.geometry.template import load_template
+    except ImportError as err:
+        raise ImportError(f"template {spec!r} needs cariface.geometry.template.load_template") from err
+    return load_template(spec)
+
+
+__all__ = ["CariDataModule", "SOURCES"]

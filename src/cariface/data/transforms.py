@@ -1,0 +1,197 @@
+"""Training augmentation on the face crop, horizontal flip of a whole sample, and tensor conversion.
+
+Geometric and photometric jitter use albumentations with keypoint support
+(``KeypointParams(format="xy", remove_invisible=False)`` so the 68 points keep their
+order and count even when they leave the crop). Albumentations' affine and flip use
+the same pixel-centres-at-integers convention as the project (its keypoint hflip is
+``x -> W - 1 - x``; tests/data/test_transforms.py checks it), but the flip is done
+here rather than by albumentations because a flipped sample also needs its
+landmarks re-ordered (left eye <-> right eye) and its mesh mirrored, and that
+requires knowing whether the flip happened.
+
+Vertices are in the canonical (pose-free) frame, so in-plane rotation, scale and
+shift of the image leave them unchanged; only the flip changes them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import albumentations as A
+import cv2
+import numpy as np
+import torch
+
+from cariface.geometry.landmarks import flip_landmarks
+
+from .crop import border_flag
+
+IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
+IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
+
+
+@dataclass
+class AugmentConfig:
+    """Augmentation settings (the ``augment`` block of conf/data/*.yaml).
+
+    Probabilities are per sample; ranges are symmetric around "no change".
+    """
+
+    enabled: bool = True
+    affine_p: float = 0.8  # probability of the rotation/scale/shift block
+    rotate: float = 5.0  # degrees, in-plane rotation U(-rotate, rotate)
+    scale: float = 0.05  # zoom U(1 - scale, 1 + scale)
+    translate: float = 0.03  # shift U(-translate, translate) x crop size
+    color_p: float = 0.5
+    brightness: float = 0.2
+    contrast: float = 0.2
+    saturation: float = 0.2
+    hue: float = 0.02
+    gray_p: float = 0.05  # pencil / ink drawings are grey
+    blur_p: float = 0.1
+    blur_sigma: tuple[float, float] = (0.3, 1.5)
+    jpeg_p: float = 0.2
+    jpeg_quality: tuple[int, int] = (40, 95)
+    border: str = "replicate"  # replicate | constant | reflect
+
+    @classmethod
+    def from_dict(cls, d: dict | None) -> "AugmentConfig":
+        """Build from a plain dict; unknown keys raise ValueError naming them."""
+        d = dict(d or {})
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"unknown augment option(s) {unknown}; expected some of {sorted(known)}")
+        for k in ("blur_sigma", "jpeg_quality"):
+            if k in d:
+                d[k] = tuple(d[k])
+        return cls(**d)
+
+
+def build_augmentation(cfg: AugmentConfig, seed: int | None = None) -> A.Compose | None:
+    """The albumentations pipeline applied to the (out_size, out_size) face crop.
+
+    Args:
+        cfg: augmentation settings.
+        seed: initial seed of the pipeline (reseed per sample with ``set_random_seed``).
+    Returns:
+        ``A.Compose`` taking ``image`` (H, W, 3) uint8 and ``keypoints`` (68, 2) pixels, or None when disabled.
+    """
+    if not cfg.enabled:
+        return None
+    border = border_flag(cfg.border)
+    ops = []
+    if cfg.affine_p > 0:
+        ops.append(
+            A.Affine(
+                rotate=(-cfg.rotate, cfg.rotate),
+                scale=(1 - cfg.scale, 1 + cfg.scale),
+                translate_percent=(-cfg.translate, cfg.translate),
+                border_mode=border,
+                fill=0,
+                p=cfg.affine_p,
+            )
+        )
+    if cfg.color_p > 0:
+        ops.append(
+            A.ColorJitter(
+                brightness=cfg.brightness,
+                contrast=cfg.contrast,
+                saturation=cfg.saturation,
+                hue=cfg.hue,
+                p=cfg.color_p,
+            )
+        )
+    if cfg.gray_p > 0:
+        ops.append(A.ToGray(num_output_channels=3, p=cfg.gray_p))
+    if cfg.blur_p > 0:
+        ops.append(A.GaussianBlur(blur_limit=0, sigma_limit=cfg.blur_sigma, p=cfg.blur_p))
+    if cfg.jpeg_p > 0:
+        ops.append(A.ImageCompression(compression_type="jpeg", quality_range=cfg.jpeg_quality, p=cfg.jpeg_p))
+    if not ops:
+        return None
+    return A.Compose(ops, keypoint_params=A.KeypointParams(format="xy", remove_invisible=False), seed=seed)
+
+
+def apply_augmentation(
+    aug: A.Compose | None, image: np.ndarray, landmarks: np.ndarray, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Run the pipeline with a per-sample seed.
+
+    Args:
+        aug: pipeline from :func:`build_augmentation` (None: identity).
+        image: (H, W, 3) uint8.
+        landmarks: (N, 2) pixels.
+        seed: per-sample seed, so a sample's augmentation depends only on it.
+    Returns:
+        (image (H, W, 3) uint8, landmarks (N, 2) float64 pixels).
+    """
+    if aug is None:
+        return image, np.asarray(landmarks, dtype=np.float64)
+    aug.set_random_seed(seed)
+    out = aug(image=image, keypoints=np.asarray(landmarks, dtype=np.float32))
+    kp = np.asarray(out["keypoints"], dtype=np.float64)[:, :2]
+    if kp.shape != np.shape(landmarks):
+        raise RuntimeError(f"augmentation changed the landmark count: {np.shape(landmarks)} -> {kp.shape}")
+    return out["image"], kp
+
+
+def mirror_vertices(vertices: np.ndarray, mirror: np.ndarray) -> np.ndarray:
+    """Mesh of the mirrored face: ``v'_i = (-x, y, z)`` of ``v[mirror[i]]``.
+
+    Args:
+        vertices: (V, 3) canonical frame (x right as seen by the viewer).
+        mirror: (V,) int, the template's left/right mirror map (an involution).
+    Returns:
+        (V, 3), same dtype.
+    """
+    out = np.asarray(vertices)[np.asarray(mirror)].copy()
+    out[:, 0] *= -1
+    return out
+
+
+def hflip_sample(
+    image: np.ndarray, landmarks: np.ndarray, vertices: np.ndarray | None = None, mirror: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Flip a sample left/right: image, landmarks (x -> W - 1 - x, iBUG re-order) and mesh.
+
+    Args:
+        image: (H, W, 3) uint8.
+        landmarks: (68, 2) pixels.
+        vertices: (V, 3) or None.
+        mirror: (V,) template mirror map; required when ``vertices`` is given.
+    Returns:
+        (image, landmarks, vertices) of the mirrored sample.
+    """
+    w = image.shape[1]
+    flipped = np.ascontiguousarray(cv2.flip(image, 1))
+    lm = flip_landmarks(landmarks, w)
+    if vertices is not None:
+        if mirror is None:
+            raise ValueError("cannot flip a sample with vertices: the template has no mirror map (set flip_prob: 0)")
+        vertices = mirror_vertices(vertices, mirror)
+    return flipped, lm, vertices
+
+
+def to_tensor(image: np.ndarray) -> torch.Tensor:
+    """ImageNet-normalised network input.
+
+    Args:
+        image: (H, W, 3) uint8 RGB.
+    Returns:
+        (3, H, W) float32, ``(image / 255 - mean) / std`` per channel.
+    """
+    x = (image.astype(np.float32) / 255.0 - IMAGENET_MEAN) / IMAGENET_STD
+    return torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1)))
+
+
+def to_image(tensor: torch.Tensor) -> np.ndarray:
+    """Inverse of :func:`to_tensor` for display.
+
+    Args:
+        tensor: (3, H, W) float normalised image.
+    Returns:
+        (H, W, 3) uint8 RGB.
+    """
+    x = tensor.detach().cpu().float().numpy().transpose(1, 2, 0) * IMAGENET_STD + IMAGENET_MEAN
+    return np.clip(x * 255.0 + 0.5, 0, 255).astype(np.uint8)

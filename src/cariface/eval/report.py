@@ -1,0 +1,351 @@
+"""Evaluation reports: ``metrics.json``, per-image CSV, and Hydra sweep summaries.
+
+Every file is written atomically (a temporary file in the same folder, then
+``os.replace``), so an interrupted job never leaves a half-written report.
+
+``write_metrics_json(path, metrics, merge=True) -> Path``
+    Flat ``{key: float}`` (keys as :func:`cariface.eval.metrics.summarize` makes
+    them); merged into the keys of an existing file; non-finite values -> ``null``.
+``read_metrics_json(path) -> dict``
+``write_per_image_csv(path, names, errors) -> Path``
+    One row per image: ``name`` then one column per per-image metric.
+``write_eval_report(out_dir, names, errors, prefix="test/", baselines=None) -> dict``
+    The three files of one evaluated split: ``metrics.json`` (merged),
+    ``<split>_per_image.csv`` and ``<split>_ced_nme_iod.png``.
+``summarize_sweep(sweep_dir, prefix="test/") -> (markdown, csv_path)``
+    Collects every job of a Hydra multirun folder into ``summary.md`` and
+    ``summary.csv`` (paper Table 1 layout, NMEs in percent).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import re
+import tempfile
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from cariface.eval.metrics import to_numpy
+
+TABLE_COLUMNS: tuple[tuple[str, str, float, int], ...] = (
+    ("mean_px", "mean error (px)", 1.0, 2),
+    ("nme_ipn", "inter-pupil NME (%)", 100.0, 2),
+    ("nme_iod", "inter-ocular NME (%)", 100.0, 2),
+    ("nme_diag", "diagonal NME (%)", 100.0, 2),
+)
+"""(metric key, column title, factor, decimals) of the paper's Table 1; NMEs shown x100."""
+
+OPTIONAL_COLUMNS: tuple[tuple[str, str, float, int], ...] = (("vertex_rmse", "vertex RMSE", 1.0, 4),)
+"""Shown only when at least one job reports them."""
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+    """Write ``data`` to ``path`` via a temporary file in the same folder and ``os.replace``.
+
+    Creates the parent folder. Returns the final path.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
+    """Text (UTF-8) version of :func:`atomic_write_bytes`."""
+    return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def _jsonable(value: Any, key: str) -> Any:
+    if hasattr(value, "detach"):  # torch scalar
+        value = value.detach().cpu().numpy()
+    if isinstance(value, np.ndarray):
+        if value.size != 1:
+            raise ValueError(f"metrics[{key!r}] must be a scalar, got an array of shape {value.shape}")
+        value = value.item()
+    if isinstance(value, (np.generic,)):
+        value = value.item()
+    if isinstance(value, bool) or value is None or isinstance(value, str):
+        return value
+    if isinstance(value, int):
+        return value
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None  # strict JSON has no NaN
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v, key) for v in value]
+    if isinstance(value, Mapping):
+        return {str(k): _jsonable(v, key) for k, v in value.items()}
+    raise ValueError(f"metrics[{key!r}] has a type JSON cannot hold: {type(value).__name__}")
+
+
+def read_metrics_json(path: str | os.PathLike) -> dict[str, Any]:
+    """Read a ``metrics.json`` written by :func:`write_metrics_json`.
+
+    Raises:
+        FileNotFoundError: no such file. ValueError: not a JSON object.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"metrics file not found: {path}")
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path} is not valid JSON: {exc}") from exc
+    if not isinstance(data, dict):
+        raise ValueError(f"{path} must hold a JSON object (key -> value), got {type(data).__name__}")
+    return data
+
+
+def write_metrics_json(path: str | os.PathLike, metrics: Mapping[str, Any], merge: bool = True) -> Path:
+    """Write a flat metrics dict to ``path`` atomically.
+
+    Args:
+        path: target file (usually ``<run_dir>/metrics.json``).
+        metrics: ``{key: number}``; numpy / torch scalars are converted,
+            NaN and inf become ``null``.
+        merge: keep the keys of an existing file that ``metrics`` does not
+            overwrite (e.g. ``val/...`` written earlier, ``test/...`` now).
+    Returns:
+        The path written. Keys are sorted in the file.
+    """
+    path = Path(path)
+    out: dict[str, Any] = {}
+    if merge and path.exists():
+        out.update(read_metrics_json(path))
+    for key, value in metrics.items():
+        out[str(key)] = _jsonable(value, str(key))
+    return atomic_write_text(path, json.dumps(out, indent=2, sort_keys=True) + "\n")
+
+
+def write_per_image_csv(path: str | os.PathLike, names: Sequence[str], errors: Mapping[str, Any]) -> Path:
+    """Write one CSV row per image: ``name`` and every per-image metric.
+
+    Args:
+        path: target CSV file.
+        names: N image names (e.g. a batch's ``name`` entries).
+        errors: mapping key -> (N,) per-image values (numpy or torch).
+    Returns:
+        The path written. Floats are written with full precision (``repr``).
+    """
+    names = [str(n) for n in names]
+    cols: dict[str, np.ndarray] = {}
+    for key, values in errors.items():
+        arr = to_numpy(values, f"errors[{key!r}]")
+        if arr.shape != (len(names),):
+            raise ValueError(f"errors[{key!r}] must have shape ({len(names)},) to match names, got {arr.shape}")
+        cols[str(key)] = arr
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(["name", *cols])
+    for i, name in enumerate(names):
+        writer.writerow([name, *(repr(float(cols[k][i])) for k in cols)])
+    return atomic_write_text(path, buf.getvalue())
+
+
+def _override_key(override: str) -> tuple[str, str]:
+    # Hydra override grammar: [~|+|++]key[@pkg]=value; keep key and value only.
+    key, sep, value = override.partition("=")
+    key = key.lstrip("~+")
+    return key, (value if sep else "")
+
+
+def _job_dirs(sweep_dir: Path) -> list[Path]:
+    jobs = [p for p in sweep_dir.iterdir()
+            if p.is_dir() and not p.name.startswith(".")
+            and ((p / ".hydra").is_dir() or (p / "metrics.json").is_file())]
+
+    def order(p: Path) -> tuple[int, int | str]:
+        return (0, int(p.name)) if p.name.isdigit() else (1, p.name)
+
+    return sorted(jobs, key=order)
+
+
+def _find_metrics(job_dir: Path) -> Path | None:
+    direct = job_dir / "metrics.json"
+    if direct.is_file():
+        return direct
+    found = sorted(job_dir.rglob("metrics.json"), key=lambda p: (len(p.parts), str(p)))
+    return found[0] if found else None
+
+
+def _read_overrides(job_dir: Path) -> list[str]:
+    path = job_dir / ".hydra" / "overrides.yaml"
+    if not path.is_file():
+        return []
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except yaml.YAMLError as exc:
+        raise ValueError(f"{path} is not valid YAML: {exc}") from exc
+    if data is None:
+        return []
+    if not isinstance(data, list):
+        raise ValueError(f"{path} must hold a YAML list of 'key=value' strings, got {type(data).__name__}")
+    return [str(o) for o in data]
+
+
+def _fmt(value: Any, factor: float, decimals: int) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "nan"
+    try:
+        return f"{float(value) * factor:.{decimals}f}"
+    except (TypeError, ValueError):
+        return str(value)
+
+
+def _md_escape(text: str) -> str:
+    return text.replace("|", "\\|")
+
+
+def summarize_sweep(sweep_dir: str | os.PathLike, prefix: str = "test/") -> tuple[str, Path]:
+    """Tabulate every job of a Hydra multirun folder.
+
+    A job is a sub-folder (``0/``, ``1/``, ...) holding ``.hydra/`` or a
+    ``metrics.json``; its overrides come from ``.hydra/overrides.yaml`` and its
+    figures from ``metrics.json`` (in the job folder, else the shallowest one
+    below it). Writes ``summary.md`` and ``summary.csv`` in ``sweep_dir``.
+
+    Columns: ``job``, one column per override key seen in any job (e.g.
+    ``data.use_augmented``; leading ``+``/``++``/``~`` dropped; empty where a
+    job does not set it), ``status`` (``ok`` / ``failed``: no ``metrics.json``),
+    then the paper's Table 1 figures from ``<prefix>mean_px``,
+    ``<prefix>nme_ipn``, ``<prefix>nme_iod``, ``<prefix>nme_diag`` (NMEs x100,
+    2 decimals, vertex RMSE 4; ``failed`` for failed jobs, ``-`` for a missing key) and
+    ``<prefix>vertex_rmse`` when any job has it. ``summary.csv`` keeps the
+    same columns with unrounded values (NMEs also in percent) and an empty
+    cell for a missing figure.
+
+    Args:
+        sweep_dir: the multirun folder (the one holding ``multirun.yaml``).
+        prefix: metric key prefix to read.
+    Returns:
+        (markdown table text, path of ``summary.csv``).
+    Raises:
+        FileNotFoundError: ``sweep_dir`` missing. ValueError: no job found, or a
+            corrupt ``overrides.yaml`` / ``metrics.json`` (named).
+    """
+    sweep = Path(sweep_dir)
+    if not sweep.is_dir():
+        raise FileNotFoundError(f"sweep folder not found: {sweep}")
+    jobs = _job_dirs(sweep)
+    if not jobs:
+        raise ValueError(f"no Hydra job folders (sub-folders with .hydra/ or metrics.json) in {sweep}")
+
+    records = []
+    override_keys: list[str] = []
+    for job in jobs:
+        overrides = dict(_override_key(o) for o in _read_overrides(job))
+        for k in overrides:
+            if k not in override_keys:
+                override_keys.append(k)
+        mpath = _find_metrics(job)
+        metrics = read_metrics_json(mpath) if mpath is not None else None
+        records.append((job.name, overrides, metrics))
+
+    figure_cols = list(TABLE_COLUMNS)
+    for col in OPTIONAL_COLUMNS:
+        if any(m is not None and m.get(prefix + col[0]) is not None for _, _, m in records):
+            figure_cols.append(col)
+
+    header = ["job", *override_keys, "status", *(col[1] for col in figure_cols)]
+    md_rows, csv_rows = [], []
+    for name, overrides, metrics in records:
+        base = [name, *(overrides.get(k, "") for k in override_keys)]
+        if metrics is None:
+            md_rows.append([*base, "failed", *(["failed"] * len(figure_cols))])
+            csv_rows.append([*base, "failed", *([""] * len(figure_cols))])
+            continue
+        md_cells, csv_cells = [], []
+        for key, _, factor, decimals in figure_cols:
+            value = metrics.get(prefix + key)
+            if prefix + key not in metrics:
+                md_cells.append("-")
+                csv_cells.append("")
+            else:
+                md_cells.append(_fmt(value, factor, decimals))
+                csv_cells.append("" if value is None else repr(float(value) * factor))
+        md_rows.append([*base, "ok", *md_cells])
+        csv_rows.append([*base, "ok", *csv_cells])
+
+    lines = ["| " + " | ".join(_md_escape(h) for h in header) + " |",
+             "|" + "|".join(["---"] * (1 + len(override_keys) + 1) + ["---:"] * len(figure_cols)) + "|"]
+    lines += ["| " + " | ".join(_md_escape(str(c)) for c in row) + " |" for row in md_rows]
+    n_failed = sum(m is None for _, _, m in records)
+    title = f"# Sweep summary: {sweep.name}\n\n{len(records)} job(s), {n_failed} failed. " \
+            f"Figures from `{prefix}*` in each job's metrics.json; NMEs in percent.\n\n"
+    markdown = title + "\n".join(lines) + "\n"
+
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(header)
+    writer.writerows(csv_rows)
+    atomic_write_text(sweep / "summary.md", markdown)
+    csv_path = atomic_write_text(sweep / "summary.csv", buf.getvalue())
+    return markdown, csv_path
+
+
+_SAFE = re.compile(r"[^A-Za-z0-9_.@-]+")
+
+
+def safe_filename(text: str) -> str:
+    """A file-name-safe version of a metric key: ``test/nme_iod -> test_nme_iod``."""
+    return _SAFE.sub("_", text).strip("_") or "unnamed"
+
+
+def write_eval_report(out_dir: str | os.PathLike, names: Sequence[str], errors: Mapping[str, Any],
+                      prefix: str = "test/", baselines: Mapping[str, Mapping[str, Any]] | None = None,
+                      auc_threshold: Any = None, failure_threshold: Any = None,
+                      ced_key: str = "nme_iod", ced_threshold: float = 0.10) -> dict[str, float]:
+    """Write ``metrics.json``, a per-image CSV and a CED plot for one evaluated split.
+
+    Args:
+        out_dir: the run folder; files go to ``out_dir/metrics.json`` (merged),
+            ``out_dir/<split>_per_image.csv`` and ``out_dir/<split>_ced_<ced_key>.png``,
+            with ``<split>`` the prefix without its slash (``test``).
+        names: N image names.
+        errors: key -> (N,) per-image errors (``landmark_errors`` output, optionally ``vertex_rmse``).
+        prefix: key prefix in ``metrics.json``.
+        baselines: optional method name -> its own errors dict (e.g. the mean-shape
+            baseline's ``landmark_errors``); summarised under ``baseline/<name>/`` keys
+            and drawn next to the model in the CED plot.
+        auc_threshold, failure_threshold: as in :func:`cariface.eval.metrics.summarize`.
+        ced_key, ced_threshold: which error and x range the CED plot shows.
+    Returns:
+        The summary dict written for the model (``<prefix>...`` keys).
+    """
+    from cariface.eval.metrics import summarize
+    from cariface.eval.plots import plot_ced  # matplotlib only when a report is written
+
+    out = Path(out_dir)
+    split = safe_filename(prefix.rstrip("/")) or "eval"
+    summary = summarize(errors, prefix=prefix, auc_threshold=auc_threshold, failure_threshold=failure_threshold)
+    everything = dict(summary)
+    curves = {}
+    if ced_key in errors:
+        curves["model"] = errors[ced_key]
+    for name, errs in (baselines or {}).items():
+        everything.update(summarize(errs, prefix=f"baseline/{safe_filename(name)}/{prefix}",
+                                    auc_threshold=auc_threshold, failure_threshold=failure_threshold))
+        if ced_key in errs:
+            curves[name] = errs[ced_key]
+    write_metrics_json(out / "metrics.json", everything)
+    write_per_image_csv(out / f"{split}_per_image.csv", names, errors)
+    if curves:
+        plot_ced(curves, out / f"{split}_ced_{ced_key}.png", threshold=ced_threshold, key=ced_key)
+    return summary

@@ -1,0 +1,1 @@
+"""Encoder, decoder, the parametric deformation space (reference set, Eq. 5 fitting, DR PCA), losses."""

@@ -1,0 +1,97 @@
+"""Where the parametric-space artefacts are cached, how they are keyed and written.
+
+Keys are SHA-256 digests of the inputs' bytes plus the settings, so a cache entry
+can only be reused for exactly the data that produced it. Writes go to a temporary
+file in the destination folder followed by ``os.replace``: a run killed mid-write
+never leaves a truncated entry behind.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+
+import numpy as np
+
+CACHE_ENV = "CARIFACE_CACHE"
+
+
+def user_cache_root() -> Path:
+    """The package cache folder: ``$CARIFACE_CACHE`` or platformdirs' ``user_cache_dir('cariface')``."""
+    env = os.environ.get(CACHE_ENV)
+    if env:
+        return Path(env).expanduser()
+    import platformdirs
+
+    return Path(platformdirs.user_cache_dir("cariface"))
+
+
+class ContentHash:
+    """Incremental SHA-256 over arrays, byte strings and JSON-able settings."""
+
+    def __init__(self, tag: str) -> None:
+        self._h = hashlib.sha256(tag.encode())
+
+    def array(self, a: np.ndarray) -> ContentHash:
+        """Add an array's dtype, shape and bytes (C order)."""
+        a = np.ascontiguousarray(a)
+        self._h.update(f"{a.dtype.str}{a.shape}".encode())
+        self._h.update(a.tobytes())
+        return self
+
+    def arrays(self, items: Iterable[np.ndarray]) -> ContentHash:
+        for a in items:
+            self.array(a)
+        return self
+
+    def bytes(self, data: bytes) -> ContentHash:
+        self._h.update(len(data).to_bytes(8, "little"))
+        self._h.update(data)
+        return self
+
+    def file(self, path: str | os.PathLike) -> ContentHash:
+        """Add a file's bytes (streamed)."""
+        with open(path, "rb") as f:
+            for chunk in iter(lambda: f.read(1 << 20), b""):
+                self._h.update(chunk)
+        self._h.update(b"\0eof")
+        return self
+
+    def settings(self, settings: Mapping) -> ContentHash:
+        self._h.update(json.dumps(settings, sort_keys=True, default=str).encode())
+        return self
+
+    def hexdigest(self, length: int = 16) -> str:
+        return self._h.hexdigest()[:length]
+
+
+def atomic_save_npz(path: str | os.PathLike, **arrays) -> Path:
+    """Write ``arrays`` to ``path`` (.npz, uncompressed) atomically; returns the path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def load_npz(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """Read an .npz written by :func:`atomic_save_npz` into a dict (no pickles)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"cache file {path} does not exist")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except (OSError, ValueError) as err:
+        raise ValueError(f"{path} is not a readable .npz file: {err}") from err

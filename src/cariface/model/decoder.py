@@ -1,0 +1,120 @@
+"""Shape decoder: shape code (210) -> deformation representation (V, 9).
+
+Three fully connected layers, ``210 -> 300 -> 500 -> 9V`` with ReLU between
+them (not after the last). The paper initialises the last layer with a PCA of
+the training set's DRs: its 500 inputs are PCA coefficients, its weight the
+basis and its bias the mean DR.
+
+PCA scaling choice: the weight columns are the principal components times the
+square root of their explained variance, so that a unit change of one of the
+500 activations moves the DR by one standard deviation along that component.
+The ReLU activations that feed this layer have roughly unit scale at
+initialisation, so the first predictions are plausible shapes rather than
+noise. When the PCA has fewer than 500 components, the remaining columns are
+small random values (std ``pad_std`` times the smallest used scale) so that they
+can still learn.
+
+The flattening of a DR ``(V, 9)`` to ``(9V,)`` is row-major (vertex-major):
+index ``9 * v + c``, matching ``dr.reshape(B, -1)``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+
+class ShapeDecoder(nn.Module):
+    """MLP decoder from shape code to per-vertex DR.
+
+    Args:
+        num_vertices: V of the template.
+        in_dim: shape code size (210 in the paper).
+        hidden: hidden sizes, the last one being the PCA size (default (300, 500)).
+
+    forward: code (B, in_dim) -> dr (B, V, 9) in the DR layout of
+    docs/architecture.md (identity = r 0, S = I).
+    """
+
+    def __init__(self, num_vertices: int, in_dim: int = 210, hidden: Sequence[int] = (300, 500)):
+        super().__init__()
+        hidden = [int(h) for h in hidden]
+        if num_vertices <= 0 or in_dim <= 0 or not hidden or min(hidden) <= 0:
+            raise ValueError(f"decoder sizes must be positive: V={num_vertices}, in_dim={in_dim}, hidden={hidden}")
+        self.num_vertices = int(num_vertices)
+        layers: list[nn.Module] = []
+        prev = int(in_dim)
+        for h in hidden:
+            layers += [nn.Linear(prev, h), nn.ReLU(inplace=True)]
+            prev = h
+        self.body = nn.Sequential(*layers)
+        self.last = nn.Linear(prev, 9 * self.num_vertices)
+        self.set_identity_bias()
+
+    @property
+    def basis_size(self) -> int:
+        """Number of inputs of the last layer (the PCA size)."""
+        return self.last.in_features
+
+    @torch.no_grad()
+    def set_identity_bias(self) -> None:
+        """Make the default-initialised last layer output the identity DR plus small noise.
+
+        Without PCA the default init would centre S on 0 (a degenerate mesh);
+        centring on S = I keeps the first meshes well defined.
+        """
+        ident = torch.zeros(self.num_vertices, 9)
+        ident[:, [3, 6, 8]] = 1.0
+        self.last.bias.copy_(ident.reshape(-1))
+        self.last.weight.mul_(0.01)
+
+    @torch.no_grad()
+    def init_from_pca(
+        self,
+        mean: np.ndarray | torch.Tensor,
+        components: np.ndarray | torch.Tensor,
+        explained_variance: np.ndarray | torch.Tensor,
+        pad_std: float = 0.01,
+        seed: int = 0,
+    ) -> None:
+        """Set the last layer to the (scaled) PCA basis.
+
+        Args:
+            mean: (9V,) mean DR, row-major flattening of (V, 9).
+            components: (k, 9V) orthonormal principal directions.
+            explained_variance: (k,) variance of each component.
+            pad_std: std of the random columns used when k < basis_size,
+                relative to the smallest used component scale.
+        """
+        mean = torch.as_tensor(np.asarray(mean), dtype=torch.float64).reshape(-1)
+        comp = torch.as_tensor(np.asarray(components), dtype=torch.float64)
+        var = torch.as_tensor(np.asarray(explained_variance), dtype=torch.float64).reshape(-1)
+        n = 9 * self.num_vertices
+        if mean.numel() != n:
+            raise ValueError(f"PCA mean must have 9V = {n} values, got {mean.numel()}")
+        if comp.dim() != 2 or comp.shape[1] != n or comp.shape[0] != var.numel():
+            raise ValueError(
+                f"PCA components must be (k, {n}) with k = len(explained_variance) = {var.numel()}, got {tuple(comp.shape)}"
+            )
+        if not (torch.isfinite(comp).all() and torch.isfinite(mean).all() and torch.isfinite(var).all()):
+            raise ValueError("PCA mean/components/explained_variance contain NaN or inf")
+        k = min(comp.shape[0], self.basis_size)
+        scale = var[:k].clamp_min(0).sqrt()
+        weight = torch.zeros(n, self.basis_size, dtype=torch.float64)
+        weight[:, :k] = (comp[:k] * scale[:, None]).T
+        if k < self.basis_size:
+            gen = torch.Generator().manual_seed(seed)
+            small = float(scale[scale > 0].min()) if (scale > 0).any() else 1e-3
+            pad = torch.randn(n, self.basis_size - k, generator=gen, dtype=torch.float64)
+            weight[:, k:] = pad * (pad_std * small / np.sqrt(n))
+        self.last.weight.copy_(weight.to(self.last.weight.dtype))
+        self.last.bias.copy_(mean.to(self.last.bias.dtype))
+
+    def forward(self, code: torch.Tensor) -> torch.Tensor:
+        if code.dim() != 2 or code.shape[1] != self.body[0].in_features:
+            raise ValueError(f"decoder expects codes (B,{self.body[0].in_features}), got {tuple(code.shape)}")
+        out = self.last(self.body(code))
+        return out.reshape(code.shape[0], self.num_vertices, 9)

@@ -1,0 +1,295 @@
+"""CariFaceModule: the paper's network and training step as a LightningModule.
+
+image (B,3,H,W) --Encoder--> (B, shape_dim + 6)
+    shape code --ShapeDecoder--> DR (B,V,9) --DeformationModel.decode--> vertices (B,V,3)
+    pose raw   --PoseHead-->     pose (B,6)
+landmark vertices (silhouette-updated ids) --camera.project--> (B,68,2) crop pixels
+E = lambda_ver * E_ver + lambda_lan * E_lan   (lambdas set by LambdaSchedule)
+
+Hyper-parameters are plain Python types only (no objects), so checkpoints
+rebuild the model and load with ``weights_only=True``: the template is named by
+``template`` ("bfm", a CaricatureFace folder or a mean_face.obj path) and
+re-loaded with :func:`cariface.geometry.template.load_template`; a ``Template``
+object passed as ``template_obj`` (e.g. ``datamodule.template``) is used
+instead when given and is not stored.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+import lightning as L
+import numpy as np
+import torch
+
+from cariface.geometry.camera import project
+from cariface.model.decoder import ShapeDecoder
+from cariface.model.encoder import Encoder
+from cariface.model.losses import landmark_loss, vertex_loss
+from cariface.model.pose import PoseHead, initial_pose
+from cariface.model.silhouette import gather_landmarks, update_landmark_ids
+
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+
+
+def _plain(x: Any) -> Any:
+    """DictConfig/ListConfig/tuples -> plain dict/list so hparams pickle-free."""
+    try:
+        from omegaconf import DictConfig, ListConfig, OmegaConf
+
+        if isinstance(x, (DictConfig, ListConfig)):
+            return OmegaConf.to_container(x, resolve=True)
+    except ImportError:  # pragma: no cover
+        pass
+    if isinstance(x, dict):
+        return {str(k): _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    return x
+
+
+def resolve_template(template: Any):
+    """A Template from a Template object or a spec string (see module docstring)."""
+    from cariface.geometry.template import Template
+
+    if isinstance(template, Template):
+        return template
+    if not isinstance(template, str) or not template:
+        raise ValueError(f"template must be a Template or a name/path string, got {template!r}")
+    from cariface.geometry.template import load_template
+
+    return load_template(template)
+
+
+def denormalize_images(image: torch.Tensor) -> np.ndarray:
+    """(B,3,H,W) ImageNet-normalised float -> (B,H,W,3) uint8 RGB."""
+    mean = torch.tensor(IMAGENET_MEAN, device=image.device).view(1, 3, 1, 1)
+    std = torch.tensor(IMAGENET_STD, device=image.device).view(1, 3, 1, 1)
+    x = (image.detach().float() * std + mean).clamp(0, 1) * 255.0
+    return x.round().to(torch.uint8).permute(0, 2, 3, 1).cpu().numpy()
+
+
+class CariFaceModule(L.LightningModule):
+    """Encoder + decoder + mesh solve + projection, trained with E_ver and E_lan.
+
+    Args:
+        template: template spec string (stored in the checkpoint).
+        image_size: crop side in pixels (the data module's ``image_size``).
+        encoder: ``{arch, weights}`` for :class:`Encoder`.
+        shape_dim: shape code size (210).
+        decoder_hidden: decoder hidden sizes (300, 500); the last is the PCA size.
+        pca_init: initialise the decoder's last layer from the training set's
+            DR PCA (done by ``train.py`` through :meth:`init_decoder_from_pca`).
+        pca: settings of that PCA (stored; read by ``train.py``).
+        silhouette_update: re-choose contour landmark vertices every step.
+        lambda_ver, lambda_lan: initial loss weights (the LambdaSchedule callback updates them).
+        loss_reduction: "sum" (over points, then batch mean) or "mean".
+        optimizer: Hydra node (``_target_``, ``_partial_: true``, lr, ...) as a plain dict.
+        solver_backend: passed to DeformationModel.
+        box_fill: fraction of the crop covered by the landmark box at pose zero.
+        test_keep_images: how many test images (with predictions) to keep for the report grid.
+        template_obj: optional Template used instead of loading ``template`` (not stored).
+    """
+
+    def __init__(
+        self,
+        template: str = "bfm",
+        image_size: int = 224,
+        encoder: dict | None = None,
+        shape_dim: int = 210,
+        decoder_hidden: list | tuple = (300, 500),
+        pca_init: bool = True,
+        pca: dict | None = None,
+        silhouette_update: bool = True,
+        lambda_ver: float = 1.0,
+        lambda_lan: float = 1e-5,
+        loss_reduction: str = "sum",
+        optimizer: dict | None = None,
+        solver_backend: str = "auto",
+        box_fill: float = 1 / 1.2,
+        test_keep_images: int = 16,
+        template_obj: Any = None,
+    ):
+        super().__init__()
+        encoder = _plain(encoder) or {"arch": "resnet34", "weights": None}
+        optimizer = _plain(optimizer) or {"_target_": "torch.optim.Adam", "_partial_": True, "lr": 1e-4}
+        if loss_reduction not in ("sum", "mean"):
+            raise ValueError(f"model.loss_reduction must be 'sum' or 'mean', got {loss_reduction!r}")
+        self.save_hyperparameters(
+            {
+                "template": str(template),
+                "image_size": int(image_size),
+                "encoder": encoder,
+                "shape_dim": int(shape_dim),
+                "decoder_hidden": [int(h) for h in _plain(decoder_hidden)],
+                "pca_init": bool(pca_init),
+                "pca": _plain(pca) or {},
+                "silhouette_update": bool(silhouette_update),
+                "lambda_ver": float(lambda_ver),
+                "lambda_lan": float(lambda_lan),
+                "loss_reduction": str(loss_reduction),
+                "optimizer": optimizer,
+                "solver_backend": str(solver_backend),
+                "box_fill": float(box_fill),
+                "test_keep_images": int(test_keep_images),
+            }
+        )
+        tpl = resolve_template(template_obj if template_obj is not None else template)
+        if tpl.landmarks is None:
+            raise ValueError(f"template {template!r} has no landmark ids; the model needs 68 landmark vertices")
+        self.template = tpl
+        from cariface.geometry.deformation import DeformationModel
+
+        self.deformation = DeformationModel(tpl, backend=solver_backend)
+        V = tpl.num_vertices
+        self.encoder = Encoder(encoder.get("arch", "resnet34"), int(shape_dim) + 6, encoder.get("weights"))
+        self.decoder = ShapeDecoder(V, int(shape_dim), self.hparams.decoder_hidden)
+        lm3d = np.asarray(tpl.vertices)[np.asarray(tpl.landmarks)]
+        self.pose_head = PoseHead(int(image_size), *initial_pose(lm3d, int(image_size), box_fill))
+        with torch.no_grad():  # pose part of the head at zero: training starts frontal and centred
+            self.encoder.head.weight[shape_dim:].zero_()
+            self.encoder.head.bias[shape_dim:].zero_()
+        self.register_buffer("landmark_ids", torch.as_tensor(np.asarray(tpl.landmarks), dtype=torch.long), persistent=False)
+        cand = tpl.contour_candidates
+        if cand is None:
+            cand = np.asarray(tpl.landmarks)[:17, None]  # no candidates: the update keeps the fixed ids
+        self.register_buffer("contour_candidates", torch.as_tensor(np.asarray(cand), dtype=torch.long), persistent=False)
+        self.register_buffer("faces", torch.as_tensor(np.asarray(tpl.faces), dtype=torch.long), persistent=False)
+        self.lambda_ver = float(lambda_ver)
+        self.lambda_lan = float(lambda_lan)
+        self.test_outputs: dict[str, Any] = {}
+        self._test_parts: list[dict[str, Any]] = []
+
+    # ----------------------------------------------------------------- model
+    @torch.no_grad()
+    def init_decoder_from_pca(self, mean, components, explained_variance) -> None:
+        """Put the DR PCA (mean (9V,), components (k,9V), explained_variance (k,)) into the decoder's last layer."""
+        self.decoder.init_from_pca(mean, components, explained_variance)
+
+    def forward(self, image: torch.Tensor) -> dict[str, torch.Tensor]:
+        """image (B,3,H,W) normalised -> dict(dr (B,V,9), vertices (B,V,3) template units, pose (B,6))."""
+        out = self.encoder(image)
+        code, raw_pose = out[:, : self.hparams.shape_dim], out[:, self.hparams.shape_dim :]
+        dr = self.decoder(code)
+        # the sparse solve runs in full float32 whatever the trainer's precision
+        with torch.autocast(device_type=image.device.type, enabled=False):
+            vertices = self.deformation.decode(dr.float())
+            pose = self.pose_head(raw_pose.float())
+        return {"dr": dr, "vertices": vertices, "pose": pose}
+
+    def landmark_ids_for(self, vertices, pose, target=None, silhouette: bool | None = None, mode: str = "label"):
+        """(B,68) landmark vertex ids, silhouette-updated when enabled (see cariface.model.silhouette)."""
+        use = self.hparams.silhouette_update if silhouette is None else silhouette
+        B = vertices.shape[0]
+        if target is None and mode == "label":
+            mode = "outline"  # no labels (inference): the label-free silhouette rule
+        if not use:
+            return self.landmark_ids.expand(B, 68)
+        return update_landmark_ids(vertices, pose, self.landmark_ids, self.contour_candidates, target, mode)
+
+    def predict_landmarks(self, vertices, pose, target=None, silhouette=None, mode="label"):
+        """Projected landmarks (B,68,2) crop pixels from vertices (B,V,3) and pose (B,6)."""
+        ids = self.landmark_ids_for(vertices, pose, target, silhouette, mode)
+        return project(gather_landmarks(vertices, ids), pose)
+
+    # -------------------------------------------------------------- training
+    def _losses(self, batch, out, lm2d):
+        red = self.hparams.loss_reduction
+        l_lan = landmark_loss(lm2d, batch["landmarks"].float(), red)
+        if "vertices" in batch and batch["vertices"] is not None:
+            l_ver = vertex_loss(out["vertices"], batch["vertices"].float(), batch.get("has_vertices"), red)
+        else:
+            l_ver = out["vertices"].sum() * 0.0
+        return l_ver, l_lan
+
+    def training_step(self, batch, batch_idx):
+        out = self(batch["image"])
+        lm2d = self.predict_landmarks(out["vertices"], out["pose"], batch["landmarks"])
+        l_ver, l_lan = self._losses(batch, out, lm2d)
+        loss = self.lambda_ver * l_ver + self.lambda_lan * l_lan
+        B = batch["image"].shape[0]
+        self.log("train/loss", loss, batch_size=B, prog_bar=True)
+        self.log("train/loss_ver", l_ver, batch_size=B)
+        self.log("train/loss_lan", l_lan, batch_size=B)
+        return loss
+
+    def _eval_step(self, batch, stage: str):
+        from cariface.eval.metrics import landmark_errors
+
+        out = self(batch["image"])
+        gt = batch["landmarks"].float()
+        lm2d = self.predict_landmarks(out["vertices"], out["pose"], gt)
+        l_ver, l_lan = self._losses(batch, out, lm2d)
+        B = gt.shape[0]
+        errs = landmark_errors(lm2d.detach().cpu().double().numpy(), gt.cpu().double().numpy())
+        for key, val in errs.items():
+            self.log(f"{stage}/{key}", float(np.mean(val)), batch_size=B, sync_dist=True, prog_bar=key == "nme_iod")
+        self.log(f"{stage}/loss_lan", l_lan, batch_size=B, sync_dist=True)
+        self.log(f"{stage}/loss_ver", l_ver, batch_size=B, sync_dist=True)
+        return out, lm2d, errs
+
+    def validation_step(self, batch, batch_idx):
+        self._eval_step(batch, "val")
+
+    def on_test_epoch_start(self) -> None:
+        self._test_parts = []
+        self.test_outputs = {}
+
+    def test_step(self, batch, batch_idx):
+        from cariface.eval.metrics import vertex_rmse
+
+        out, lm2d, errs = self._eval_step(batch, "test")
+        B = lm2d.shape[0]
+        part: dict[str, Any] = {
+            "names": [str(n) for n in batch.get("name", [f"{batch_idx}_{i}" for i in range(B)])],
+            "pred": lm2d.detach().cpu().double().numpy(),
+            "gt": batch["landmarks"].detach().cpu().double().numpy(),
+            "vertex_rmse": np.full(B, np.nan),
+        }
+        has = batch.get("has_vertices")
+        if has is not None and "vertices" in batch and bool(has.any()):
+            m = has.bool().cpu().numpy()
+            part["vertex_rmse"][m] = vertex_rmse(
+                out["vertices"][has.bool()].detach().cpu().double().numpy(),
+                batch["vertices"][has.bool()].detach().cpu().double().numpy(),
+            )
+        kept = sum(len(p.get("images", [])) for p in self._test_parts)
+        n_keep = max(0, self.hparams.test_keep_images - kept)
+        if n_keep:
+            sel = slice(0, min(n_keep, B))
+            part["images"] = denormalize_images(batch["image"][sel])
+            part["mesh_2d"] = project(out["vertices"][sel].float(), out["pose"][sel].float()).detach().cpu().numpy()
+        self._test_parts.append(part)
+
+    def on_test_epoch_end(self) -> None:
+        parts = self._test_parts
+        if not parts:
+            return
+        res: dict[str, Any] = {
+            "names": [n for p in parts for n in p["names"]],
+            "pred": np.concatenate([p["pred"] for p in parts]),
+            "gt": np.concatenate([p["gt"] for p in parts]),
+            "vertex_rmse": np.concatenate([p["vertex_rmse"] for p in parts]),
+        }
+        imgs = [p for p in parts if "images" in p]
+        if imgs:
+            res["images"] = np.concatenate([p["images"] for p in imgs])
+            res["mesh_2d"] = np.concatenate([p["mesh_2d"] for p in imgs])
+        res["faces"] = self.faces.cpu().numpy()
+        res["template_landmarks_3d"] = np.asarray(self.template.vertices)[np.asarray(self.template.landmarks)]
+        self.test_outputs = res
+        self._test_parts = []
+
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        from cariface.utils.checkpoint import TEMPLATE_KEY, template_to_checkpoint
+
+        checkpoint[TEMPLATE_KEY] = template_to_checkpoint(self.template)
+
+    def configure_optimizers(self):
+        from hydra.utils import instantiate
+
+        cfg = copy.deepcopy(self.hparams.optimizer)
+        opt = instantiate(cfg)
+        return opt(params=self.parameters()) if callable(opt) and not isinstance(opt, torch.optim.Optimizer) else opt

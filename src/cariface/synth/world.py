@@ -1,0 +1,235 @@
+"""The synthetic caricature world: settings, per-sample randomness, and samples in memory.
+
+Every sample's random numbers come from ``SeedSequence(seed, spawn_key=(index,))``
+(separate child streams for shape, pose and look), so a sample depends only on
+(seed, index, settings), never on the number of workers or on which samples
+were made before. Shapes are decoded in fixed chunks of ``batch_size``
+consecutive indices (the sparse solve is fastest batched).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from typing import NamedTuple
+
+import numpy as np
+import torch
+
+from cariface.geometry import camera
+
+from .labels import landmark_labels
+from .looks import LOOKS, PaintLayout, background, finish, head_extras, paint_map, sample_look, sample_shading
+from .render import RenderMesh, get_renderer, project_points
+from .shapes import DOMAINS, ShapeSampler, exaggeration_from_dict
+
+GENERATOR_VERSION = "synth-1"
+
+DEFAULT_SETTINGS: dict = {
+    "image_size": 224,
+    "test_fraction": 0.1,
+    "artist_fraction": 0.75,
+    "workers": 1,
+    "batch_size": 64,
+    "png_compression": 1,
+    "encode": "basis",
+    "paint_size": 512,
+    "contour_threshold": 0.05,
+    "max_rotation": 1.0,
+    "max_log_stretch": 1.0,
+    "pose": {
+        "yaw_std": 30.0, "max_yaw": 60.0,
+        "pitch_std": 10.0, "max_pitch": 25.0,
+        "roll_std": 8.0, "max_roll": 20.0,
+        "fill": [0.5, 0.9],
+        "jitter": 0.08,
+    },
+    "looks": {
+        "artist": {"painted": 0.45, "cel": 0.3, "ink": 0.25},
+        "augmented": {"photo": 0.85, "painted": 0.15},
+    },
+    "exaggeration": {"artist": {}, "augmented": {}},
+}
+# settings that change no sample (excluded from the cache key)
+RUNTIME_KEYS = ("workers",)
+
+
+def merge_settings(overrides: dict | None) -> dict:
+    """DEFAULT_SETTINGS updated recursively with ``overrides`` (unknown keys raise ValueError)."""
+    out = copy.deepcopy(DEFAULT_SETTINGS)
+
+    def rec(dst: dict, src: dict, path: str) -> None:
+        for k, v in src.items():
+            if k not in dst:
+                raise ValueError(f"unknown synth setting {path}{k!r}; known: {sorted(dst)}")
+            if isinstance(dst[k], dict) and k not in ("exaggeration",):
+                if not isinstance(v, dict):
+                    raise ValueError(f"synth setting {path}{k} must be a mapping, got {v!r}")
+                if k == "looks":
+                    dst[k] = {d: dict(m) for d, m in v.items()} if set(v) >= set(DOMAINS) else {**dst[k], **v}
+                else:
+                    rec(dst[k], v, f"{path}{k}.")
+            elif k == "exaggeration":
+                dst[k] = {**dst[k], **{d: dict(m or {}) for d, m in v.items()}}
+            else:
+                dst[k] = list(v) if isinstance(v, tuple) else v
+
+    rec(out, dict(overrides or {}), "")
+    _validate(out)
+    return out
+
+
+def _validate(s: dict) -> None:
+    if not (isinstance(s["image_size"], int) and s["image_size"] >= 16):
+        raise ValueError(f"image_size must be an int >= 16, got {s['image_size']!r}")
+    for k in ("test_fraction", "artist_fraction"):
+        if not 0.0 <= float(s[k]) <= 1.0:
+            raise ValueError(f"{k} must be in [0, 1], got {s[k]!r}")
+    if int(s["batch_size"]) < 1 or int(s["workers"]) < 1:
+        raise ValueError(f"batch_size and workers must be >= 1, got {s['batch_size']!r}, {s['workers']!r}")
+    for dom in DOMAINS:
+        mix = s["looks"].get(dom)
+        if not mix or any(k not in LOOKS for k in mix) or sum(mix.values()) <= 0:
+            raise ValueError(f"looks.{dom} must map some of {LOOKS} to positive weights, got {mix!r}")
+
+
+def _weyl(index: int, step: float, offset: float) -> float:
+    return (offset + index * step) % 1.0
+
+
+def assignment(index: int, seed: int, settings: dict) -> tuple[str, str]:
+    """(split, domain) of sample ``index``: "train"|"test", "artist"|"augmented".
+
+    Two low-discrepancy (Weyl) sequences with rationally independent steps,
+    offset by the seed, give each prefix of the samples the configured test
+    and artist fractions closely and cross both (both domains in both splits).
+    """
+    off = np.random.default_rng([int(seed), 7]).uniform(size=2)
+    split = "test" if _weyl(index, math.sqrt(2.0) - 1.0, off[0]) < float(settings["test_fraction"]) else "train"
+    domain = "artist" if _weyl(index, (math.sqrt(5.0) - 1.0) / 2.0, off[1]) < float(settings["artist_fraction"]) else "augmented"
+    return split, domain
+
+
+def sample_rngs(seed: int, index: int) -> tuple[np.random.Generator, np.random.Generator, np.random.Generator]:
+    """Independent (shape, pose, look) generators of one sample."""
+    ss = np.random.SeedSequence(int(seed), spawn_key=(int(index),))
+    return tuple(np.random.default_rng(c) for c in ss.spawn(3))  # type: ignore[return-value]
+
+
+class Sample(NamedTuple):
+    """One synthetic sample.
+
+    image (H, W, 3) uint8 RGB; landmarks (68, 2) float64 crop pixels; vertices (V, 3)
+    float64 canonical frame, zero mean, template units; pose (6,) float64 (camera.py layout);
+    meta: JSON-friendly dict (pose, yaw/pitch/roll degrees, domain, look, split, shape summary).
+    """
+
+    index: int
+    image: np.ndarray
+    landmarks: np.ndarray
+    vertices: np.ndarray
+    pose: np.ndarray
+    meta: dict
+
+
+def sample_pose(rng: np.random.Generator, vertices: np.ndarray, size: int, p: dict) -> tuple[np.ndarray, np.ndarray]:
+    """A random pose that frames the face.
+
+    Args:
+        rng: the sample's pose generator.
+        vertices: (V, 3) canonical mesh.
+        size: image side, pixels.
+        p: the ``pose`` settings.
+    Returns:
+        pose (6,) float64, euler (3,) yaw, pitch, roll in degrees.
+    """
+    def trunc(std, lim):
+        return float(np.clip(rng.normal(0.0, std), -lim, lim))
+
+    yaw, pitch, roll = trunc(p["yaw_std"], p["max_yaw"]), trunc(p["pitch_std"], p["max_pitch"]), trunc(p["roll_std"], p["max_roll"])
+    fill = rng.uniform(*p["fill"])
+    jit = rng.uniform(-1, 1, 2) * float(p["jitter"])
+    R = camera.euler_to_matrix(*(torch.tensor(math.radians(a), dtype=torch.float64) for a in (yaw, pitch, roll)))
+    unit = camera.make_pose(1.0, R, torch.zeros(2, dtype=torch.float64)).numpy()
+    pix, _, _ = project_points(vertices, unit)
+    lo, hi = pix.min(0), pix.max(0)
+    s = fill * size / max(float((hi - lo).max()), 1e-9)
+    centre = 0.5 * (lo + hi) * s
+    t = np.full(2, (size - 1) / 2.0) - centre + jit * size
+    # keep the face inside the image
+    t = np.clip(t, -lo * s, (size - 1) - hi * s) if np.all((hi - lo) * s <= size - 1) else t
+    pose = unit.copy()
+    pose[0] = s
+    pose[4:6] = t
+    return pose, np.array([yaw, pitch, roll])
+
+
+class SynthWorld:
+    """Makes samples: shapes (batched), poses, labels, renders.
+
+    Args:
+        settings: merged settings (see :func:`merge_settings`).
+        seed: the dataset seed.
+        face_model: a FaceModel (default: :func:`cariface.assets.load_face_model`).
+    """
+
+    def __init__(self, settings: dict, seed: int, face_model=None):
+        self.settings = settings
+        self.seed = int(seed)
+        if face_model is None:
+            from cariface.assets import load_face_model
+
+            face_model = load_face_model()
+        self.fm = face_model
+        self.template = face_model.template
+        self.shapes = ShapeSampler(
+            face_model, exaggeration_from_dict(settings["exaggeration"]), encode=settings["encode"],
+            max_rotation=settings["max_rotation"], max_log_stretch=settings["max_log_stretch"],
+        )
+        self.mesh = RenderMesh(self.template.vertices, self.template.faces)
+        self.layout = PaintLayout(self.template, int(settings["paint_size"]))
+        self.uv = self.mesh.extend(self.layout.uv.astype(np.float64))
+
+    def make(self, indices: list[int]) -> list[Sample]:
+        """Samples of the given indices (decoded together, so pass one chunk at a time)."""
+        rngs = [sample_rngs(self.seed, i) for i in indices]
+        assign = [assignment(i, self.seed, self.settings) for i in indices]
+        params = [self.shapes.sample_params(r[0], dom) for r, (_, dom) in zip(rngs, assign)]
+        verts = self.shapes.decode(params)
+        return [self._render(i, v, p, r, a) for i, v, p, r, a in zip(indices, verts, params, rngs, assign)]
+
+    def _render(self, index, verts, params, rngs, assign) -> Sample:
+        _, rng_pose, rng_look = rngs
+        split, domain = assign
+        size = int(self.settings["image_size"])
+        pose, euler = sample_pose(rng_pose, verts, size, self.settings["pose"])
+        ext = self.mesh.extend(verts)
+        normals = self.mesh.vertex_normals(ext)
+        labels = landmark_labels(verts, pose, self.template, normals[: len(verts)], self.settings["contour_threshold"])
+        mix = self.settings["looks"][domain]
+        names = sorted(mix)
+        w = np.array([float(mix[n]) for n in names])
+        look_name = names[int(rng_look.choice(len(names), p=w / w.sum()))]
+        look = sample_look(rng_look, look_name)
+        paint = paint_map(self.layout, look, rng_look)
+        shading = sample_shading(rng_look, look_name)
+        pix, depth, R = project_points(ext, pose)
+        bg = background(rng_look, (size, size), look_name)
+        head_extras(bg, rng_look, pix[: len(verts)], labels.landmarks, look, look_name)
+        color, aux = get_renderer().draw(self.mesh, pix, depth, normals @ R.T, self.uv, paint, shading, (size, size))
+        image = finish(color, aux, bg, look, rng_look)
+        meta = {
+            "index": int(index),
+            "split": split,
+            "domain": domain,
+            "look": look_name,
+            "pose": [float(x) for x in pose],
+            "yaw": float(euler[0]), "pitch": float(euler[1]), "roll": float(euler[2]),
+            "image_size": [size, size],
+            "silhouette_contour": [int(j) for j in np.nonzero(labels.silhouette)[0]],
+            "shape": params.summary(),
+            "style": look.meta(),
+            "seed": self.seed,
+            "generator": GENERATOR_VERSION,
+        }
+        return Sample(int(index), image, labels.landmarks.astype(np.float64), verts.astype(np.float64), pose, meta)

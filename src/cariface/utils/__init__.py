@@ -1,0 +1,1 @@
+"""Run plumbing: task wrapper, run directories, atomic file helpers, tiny test fixtures."""

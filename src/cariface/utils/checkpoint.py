@@ -1,0 +1,75 @@
+"""Rebuilding a CariFaceModule from a checkpoint alone.
+
+Checkpoints carry the hyper-parameters (plain types) and the template arrays
+(``checkpoint["cariface_template"]``, tensors), so a model loads with
+``torch.load(..., weights_only=True)`` without the dataset or the asset cache.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+TEMPLATE_KEY = "cariface_template"
+
+
+def template_to_checkpoint(template) -> dict:
+    """Template -> dict of tensors/str for a checkpoint."""
+    out = {"name": str(template.name)}
+    for key in ("vertices", "faces", "landmarks", "contour_candidates", "mirror"):
+        val = getattr(template, key)
+        if val is not None:
+            out[key] = torch.as_tensor(np.asarray(val))
+    return out
+
+
+def template_from_checkpoint(entry: dict):
+    """Inverse of :func:`template_to_checkpoint`."""
+    from cariface.geometry.template import Template
+
+    if "vertices" not in entry or "faces" not in entry:
+        raise ValueError("checkpoint template entry lacks vertices/faces")
+    get = lambda k, dt: None if k not in entry else entry[k].cpu().numpy().astype(dt)  # noqa: E731
+    return Template(
+        vertices=get("vertices", np.float64), faces=get("faces", np.int64), landmarks=get("landmarks", np.int64),
+        contour_candidates=get("contour_candidates", np.int64), mirror=get("mirror", np.int64),
+        name=str(entry.get("name", "template")),
+    )
+
+
+def load_checkpoint(path: str | Path) -> dict:
+    """torch.load a Lightning checkpoint with ``weights_only=True`` (FileNotFoundError / ValueError on bad input)."""
+    p = Path(path).expanduser()
+    if not p.is_file():
+        raise FileNotFoundError(f"checkpoint {p} does not exist")
+    try:
+        ckpt = torch.load(p, map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001
+        raise ValueError(f"checkpoint {p} could not be read with weights_only=True: {exc}") from exc
+    if not isinstance(ckpt, dict) or "state_dict" not in ckpt or "hyper_parameters" not in ckpt:
+        raise ValueError(f"checkpoint {p} is not a CariFaceModule checkpoint (no state_dict/hyper_parameters)")
+    return ckpt
+
+
+def load_module(path: str | Path, overrides: dict | None = None, map_location: str | torch.device = "cpu"):
+    """A CariFaceModule with the checkpoint's weights.
+
+    Args:
+        path: checkpoint file.
+        overrides: hyper-parameters to change (e.g. ``{"silhouette_update": False}``).
+        map_location: device for the weights.
+    Returns:
+        the module in eval mode.
+    """
+    from cariface.model.module import CariFaceModule
+
+    ckpt = load_checkpoint(path)
+    hp = dict(ckpt["hyper_parameters"])
+    hp["encoder"] = dict(hp.get("encoder") or {}, weights=None)  # the state dict supplies the weights
+    hp.update(overrides or {})
+    tpl = template_from_checkpoint(ckpt[TEMPLATE_KEY]) if TEMPLATE_KEY in ckpt else None
+    model = CariFaceModule(**hp, template_obj=tpl)
+    model.load_state_dict(ckpt["state_dict"])
+    return model.to(map_location).eval()

@@ -1,0 +1,109 @@
+"""Run plumbing for the Hydra entry points: task wrapper, resume lookup, config helpers."""
+
+from __future__ import annotations
+
+import functools
+import logging
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+log = logging.getLogger("cariface")
+
+
+def close_loggers(loggers: Any = None) -> None:
+    """Finalise Lightning loggers and end any open wandb run (safe to call twice)."""
+    for lg in loggers or []:
+        try:
+            lg.finalize("success")
+        except Exception as exc:  # noqa: BLE001 - closing must never mask the real error
+            log.warning("logger %s did not finalise: %s", type(lg).__name__, exc)
+    try:
+        import sys
+
+        if "wandb" in sys.modules:
+            import wandb
+
+            if wandb.run is not None:
+                wandb.finish()
+    except Exception as exc:  # noqa: BLE001
+        log.warning("wandb.finish failed: %s", exc)
+
+
+def task_wrapper(task: Callable[..., tuple[dict, dict]]) -> Callable[..., tuple[dict, dict]]:
+    """Wrap a task ``cfg -> (metrics, objects)`` so that loggers are always closed.
+
+    The wrapped task returns what the task returns; on an exception the error
+    is logged with the run directory and re-raised (so Hydra multiruns record
+    the failure), after closing the loggers found in ``objects`` so far.
+    """
+
+    @functools.wraps(task)
+    def wrapped(cfg, *args, **kwargs):
+        objects: dict[str, Any] = kwargs.pop("objects", None) or {}
+        start = time.time()
+        try:
+            metrics, objs = task(cfg, *args, objects=objects, **kwargs)
+            objects.update(objs)
+            return metrics, objects
+        except Exception:
+            log.exception("task %s failed (outputs so far in %s)", task.__name__, _out_dir(cfg))
+            raise
+        finally:
+            close_loggers(objects.get("loggers"))
+            log.info("task %s ended after %.1f s; outputs in %s", task.__name__, time.time() - start, _out_dir(cfg))
+
+    return wrapped
+
+
+def _out_dir(cfg) -> str:
+    try:
+        return str(cfg.paths.output_dir)
+    except Exception:  # noqa: BLE001
+        return "?"
+
+
+def resume_checkpoint(ckpt_path: str | None, resume: Any, output_dir: str | Path) -> str | None:
+    """The checkpoint to resume from.
+
+    Args:
+        ckpt_path: explicit checkpoint (wins when given; must exist).
+        resume: "auto" / true: ``output_dir/checkpoints/last.ckpt`` if it exists;
+            null / false: no automatic resume.
+        output_dir: the run directory.
+    Returns:
+        a path string or None.
+    """
+    if ckpt_path not in (None, "", "null"):
+        p = Path(str(ckpt_path)).expanduser()
+        if not p.is_file():
+            raise FileNotFoundError(f"ckpt_path={ckpt_path} does not exist")
+        return str(p)
+    if resume in (True, "auto", "true"):
+        last = Path(output_dir) / "checkpoints" / "last.ckpt"
+        if last.is_file():
+            log.info("resume=auto: resuming from %s", last)
+            return str(last)
+        log.info("resume=auto: no %s yet, starting fresh", last)
+    elif resume not in (None, False, "false", "null", ""):
+        raise ValueError(f"resume must be 'auto', true, false or null, got {resume!r}")
+    return None
+
+
+def instantiate_list(node: Any) -> list:
+    """Instantiate every ``_target_`` entry of a config mapping (None entries skipped)."""
+    from hydra.utils import instantiate
+    from omegaconf import DictConfig
+
+    out = []
+    if not node:
+        return out
+    if not isinstance(node, DictConfig):
+        raise ValueError(f"expected a config mapping name -> {{_target_: ...}}, got {type(node).__name__}")
+    for name, sub in node.items():
+        if isinstance(sub, DictConfig) and "_target_" in sub:
+            out.append(instantiate(sub))
+        elif sub is not None:
+            raise ValueError(f"config entry {name!r} has no _target_")
+    return out

@@ -1,0 +1,43 @@
+"""Decoder: sizes, PCA initialisation and the identity start without PCA."""
+
+import numpy as np
+import pytest
+import torch
+
+from cariface.model.decoder import ShapeDecoder
+
+
+def test_decoder_shapes_and_identity_start():
+    dec = ShapeDecoder(num_vertices=50, in_dim=12, hidden=(16, 20))
+    dr = dec(torch.randn(3, 12))
+    assert dr.shape == (3, 50, 9)
+    ident = torch.tensor([0, 0, 0, 1, 0, 0, 1, 0, 1.0])
+    assert (dr - ident).abs().max() < 0.2  # near r = 0, S = I
+
+
+def test_pca_init_reproduces_mean_plus_scaled_components():
+    V, k = 10, 4
+    rng = np.random.default_rng(0)
+    comp = np.linalg.qr(rng.normal(size=(9 * V, k)))[0].T  # (k, 9V) orthonormal rows
+    var = np.array([4.0, 1.0, 0.25, 0.01])
+    mean = rng.normal(size=9 * V)
+    dec = ShapeDecoder(V, in_dim=5, hidden=(7, 6))  # basis size 6 > k: two padded columns
+    dec.init_from_pca(mean, comp, var)
+    W = dec.last.weight.detach().double().numpy()
+    np.testing.assert_allclose(W[:, :k], (comp * np.sqrt(var)[:, None]).T, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(dec.last.bias.detach().double().numpy(), mean, rtol=1e-6, atol=1e-6)
+    # padding columns are small compared with the smallest used component (0.1)
+    assert np.linalg.norm(W[:, k:], axis=0).max() < 0.01
+    # a unit activation along component 0 moves the DR by one std (2.0) along it
+    h = torch.zeros(1, 6, dtype=torch.float32)
+    h[0, 0] = 1.0
+    moved = (dec.last(h)[0].detach().double().numpy() - mean) @ comp[0]
+    assert moved == pytest.approx(2.0, rel=1e-5)
+
+
+def test_pca_init_validates_shapes():
+    dec = ShapeDecoder(10, in_dim=5, hidden=(7, 6))
+    with pytest.raises(ValueError, match="9V"):
+        dec.init_from_pca(np.zeros(80), np.zeros((2, 90)), np.ones(2))
+    with pytest.raises(ValueError, match="NaN"):
+        dec.init_from_pca(np.full(90, np.nan), np.zeros((2, 90)), np.ones(2))

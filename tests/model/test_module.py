@@ -1,0 +1,125 @@
+"""CariFaceModule: initial pose, finite geometry near rotation pi, overfitting, checkpoints, Predictor."""
+
+import math
+
+import lightning as L
+import numpy as np
+import pytest
+import torch
+
+from cariface.geometry.camera import project
+from cariface.model.module import CariFaceModule
+from cariface.model.pose import PoseHead, initial_pose
+from cariface.utils.testing import ToyFaceData, tiny_template
+
+
+@pytest.fixture(scope="module")
+def template():
+    return tiny_template()
+
+
+def _model(template, **kw):
+    args = dict(template="tiny", template_obj=template, image_size=64, encoder={"arch": "resnet18"},
+                pca_init=False, decoder_hidden=[32, 16], shape_dim=24)
+    args.update(kw)
+    return CariFaceModule(**args)
+
+
+def test_pose_zero_frames_template_landmarks(template):
+    lm3d = template.vertices[template.landmarks]
+    s0, tx, ty = initial_pose(lm3d, 100)
+    pose = PoseHead(100, s0, tx, ty)(torch.zeros(1, 6))
+    px = project(torch.as_tensor(lm3d, dtype=torch.float32)[None], pose)[0]
+    lo, hi = px.min(0).values, px.max(0).values
+    assert float((hi - lo).max()) == pytest.approx(100 / 1.2, rel=1e-4)  # box fills 1/1.2 of the crop
+    assert torch.allclose((lo + hi) / 2, torch.tensor([49.5, 49.5]), atol=1e-3)  # centred (pixel centres)
+    assert torch.equal(pose[0, 1:4], torch.zeros(3))  # frontal
+
+
+def test_forward_starts_frontal_and_centred(template):
+    m = _model(template).eval()
+    with torch.no_grad():
+        out = m(torch.randn(2, 3, 64, 64))
+    assert out["vertices"].shape == (2, template.num_vertices, 3)
+    assert out["vertices"].dtype == torch.float32
+    assert torch.allclose(out["pose"][:, 1:4], torch.zeros(2, 3))
+    assert torch.allclose(out["pose"][0], out["pose"][1])
+
+
+def test_geometry_finite_with_rotations_near_pi(template):
+    """Decode + projection + losses stay finite with DR rotations at/near pi (short CI variant)."""
+    from cariface.model.losses import landmark_loss, vertex_loss
+
+    m = _model(template)
+    V = template.num_vertices
+    dr = m.deformation.identity_dr(2).clone()
+    axis = torch.nn.functional.normalize(torch.randn(2, V, 3, generator=torch.Generator().manual_seed(0)), dim=-1)
+    angle = torch.tensor([math.pi - 1e-4, math.pi])[:, None, None]
+    dr[..., :3] = axis * angle
+    dr.requires_grad_(True)
+    verts = m.deformation.decode(dr)
+    pose = torch.tensor([[40.0, 0.0, math.pi - 1e-3, 0.0, 32.0, 32.0]] * 2, requires_grad=True)
+    lm = m.predict_landmarks(verts, pose, torch.zeros(2, 68, 2))
+    loss = vertex_loss(verts, torch.zeros_like(verts)) + 1e-3 * landmark_loss(lm, torch.zeros(2, 68, 2))
+    loss.backward()
+    assert torch.isfinite(verts).all() and torch.isfinite(loss)
+    assert torch.isfinite(dr.grad).all() and torch.isfinite(pose.grad).all()
+
+
+def test_overfit_cuts_training_loss_tenfold(template):
+    L.seed_everything(0)
+    dm = ToyFaceData(template, num_train=2, num_val=2, num_test=2, image_size=64, batch_size=2)
+    dm.setup()
+    m = _model(template, optimizer={"_target_": "torch.optim.Adam", "_partial_": True, "lr": 1e-3},
+               lambda_lan=1e-2)
+    opt = m.configure_optimizers()
+    batch = next(iter(dm.train_dataloader()))
+    m.train()
+    losses = []
+    for _ in range(40):
+        out = m(batch["image"])
+        lm = m.predict_landmarks(out["vertices"], out["pose"], batch["landmarks"])
+        l_ver, l_lan = m._losses(batch, out, lm)
+        loss = l_ver + m.lambda_lan * l_lan
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(float(loss))
+    assert all(math.isfinite(x) for x in losses)
+    assert min(losses[-5:]) < losses[0] / 10, losses
+
+
+def test_checkpoint_roundtrip_weights_only_and_predictor(template, tmp_path):
+    from cariface.model.inference import Predictor
+    from cariface.utils.checkpoint import load_module
+
+    dm = ToyFaceData(template, num_train=4, num_val=2, num_test=2, image_size=64, batch_size=2)
+    m = _model(template)
+    trainer = L.Trainer(max_steps=1, accelerator="cpu", logger=False, enable_progress_bar=False,
+                        enable_model_summary=False, default_root_dir=tmp_path, limit_val_batches=0)
+    trainer.fit(m, datamodule=dm)
+    path = tmp_path / "m.ckpt"
+    trainer.save_checkpoint(path)
+    raw = torch.load(path, map_location="cpu", weights_only=True)  # plain types only
+    assert raw["hyper_parameters"]["image_size"] == 64
+    back = load_module(path, overrides={"silhouette_update": False})
+    assert back.hparams.silhouette_update is False
+    x = torch.randn(1, 3, 64, 64)
+    m.eval()
+    with torch.no_grad():
+        assert torch.allclose(back(x)["vertices"], m(x)["vertices"], atol=1e-6)
+
+    pred = Predictor.from_checkpoint(path)
+    img = np.random.default_rng(0).integers(0, 255, (90, 120, 3), dtype=np.uint8)
+    out = pred.predict(img, box=(20, 10, 100, 80))
+    assert out.landmarks.shape == (68, 2) and out.vertices.shape == (template.num_vertices, 3)
+    assert out.pose.shape == (6,) and np.isfinite(out.landmarks).all()
+    # crop-pixel prediction maps into the box region of the original image
+    assert 0 < np.median(out.landmarks[:, 0]) < 120
+    obj = out.save_mesh(tmp_path / "face.obj")
+    from cariface.geometry.template import read_obj
+
+    v, f = read_obj(obj)
+    np.testing.assert_allclose(v, out.vertices)
+    with pytest.raises(ValueError, match="box"):
+        pred.predict(img, box=(50, 10, 20, 80))
