@@ -160,7 +160,7 @@ def test_decode_gradients_reach_dr_and_float32_matches(cap_dm):
     (out**2).sum().backward()
     assert dr.grad is not None and dr.grad.abs().sum() > 0
     ref = cap_dm.decode(dr.detach().double())
-    assert torch.allclose(out.double(), ref, atol=1e-5)
+    assert torch.allclose(out.double(), ref, atol=1e-4)  # float32 factor: ~2e-5 at RMS radius 0.5
 
 
 def test_dense_and_sparse_backends_agree(cap_template):

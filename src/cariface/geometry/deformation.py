@@ -13,6 +13,7 @@ import warnings
 from typing import NamedTuple
 
 import numpy as np
+import scipy.sparse as sp
 import torch
 
 from . import laplacian as lap
@@ -33,7 +34,6 @@ class _DeviceState(NamedTuple):
     gram_inv: torch.Tensor
     gram: torch.Tensor
     normal: torch.Tensor
-    keep: torch.Tensor
     parent: torch.Tensor
     levels: list
     face_index: torch.Tensor
@@ -95,10 +95,18 @@ class DeformationModel(torch.nn.Module):
         self._parent = parent
         self._levels = bfs_levels(order, parent)
         self._pins = np.nonzero(parent < 0)[0]  # one per connected component
-        keep = np.ones(self.num_vertices, dtype=bool)
-        keep[self._pins] = False
-        self._keep = np.nonzero(keep)[0]
-        self._system = self._laplacian[self._keep][:, self._keep].tocsc()
+        # Pinned vertices keep their rows as identity rows with a zero right-hand
+        # side, so the system stays V x V and no row gather/scatter is needed.
+        free = np.ones(self.num_vertices)
+        free[self._pins] = 0.0
+        F = sp.diags(free)
+        self._system = (F @ self._laplacian @ F + sp.diags(1.0 - free)).tocsc()
+        # b = 1/2 (T_i d_i + sum_j c_ij T_j e_ij) as one sparse (V, 3V) matrix on T.
+        D = sp.coo_matrix(
+            (self._d.reshape(-1), (np.repeat(np.arange(self.num_vertices), 3), np.arange(3 * self.num_vertices))),
+            shape=self._M.shape,
+        )
+        self._rhs = (0.5 * (F @ (self._M + D))).tocsr()
         e = verts[self.edges.src] - verts[self.edges.dst]
         gram = np.zeros((self.num_vertices, 3, 3))
         np.add.at(gram, self.edges.src, self.edges.weight[:, None, None] * e[:, :, None] * e[:, None, :])
@@ -122,7 +130,6 @@ class DeformationModel(torch.nn.Module):
                 gram_inv=t(np.linalg.pinv(self._gram)),
                 gram=t(self._gram),
                 normal=t(self._normals),
-                keep=t(self._keep, torch.int64),
                 parent=t(self._parent, torch.int64),
                 levels=[t(ids, torch.int64) for ids in self._levels],
                 face_index=t(self.faces, torch.int64),
@@ -160,7 +167,7 @@ class DeformationModel(torch.nn.Module):
                         check_invariants=False,
                     ).to(device)
 
-            self._rhs_mats[key] = (csr(self._M), csr(self._M.T))
+            self._rhs_mats[key] = (csr(self._rhs), csr(self._rhs.T))
         return self._rhs_mats[key]
 
     # ---------------------------------------------------------------- checks
@@ -276,17 +283,12 @@ class DeformationModel(torch.nn.Module):
         """
         T = self._check_last(T, (3, 3), "T")
         with torch.autocast(device_type=T.device.type, enabled=False):
-            st = self._state(T.device)
             B, V = T.shape[:2]
-            dtype = T.dtype
-            M, Mt = self._rhs_matrix(T.device, dtype)
-            b1 = torch.einsum("bvac,vc->bva", T, st.d.to(dtype))
+            N, Nt = self._rhs_matrix(T.device, T.dtype)
             X = T.permute(1, 3, 2, 0).reshape(3 * V, 3 * B)  # rows (j, c), cols (a, b)
-            b2 = sparse_matmul(M, Mt, X).reshape(V, 3, B)
-            rhs = (0.5 * (b1.permute(1, 2, 0) + b2)).reshape(V, 3 * B)[st.keep]
+            rhs = sparse_matmul(N, Nt, X)  # (V, 3B)
             x = spd_solve(rhs, self.solver(T.device))
-            full = torch.zeros(V, 3 * B, dtype=dtype, device=T.device).index_copy(0, st.keep, x)
-            verts = full.reshape(V, 3, B).permute(2, 0, 1)
+            verts = x.reshape(V, 3, B).permute(2, 0, 1)
             return verts - verts.mean(dim=1, keepdim=True)
 
     def decode(self, dr: torch.Tensor) -> torch.Tensor:
