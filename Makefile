@@ -22,10 +22,10 @@ demo: $(STAMP)
 	$(PY) -m cariface.train +experiment=demo
 
 test: $(STAMP)
-	$(PY) -m pytest -q
+	CARIFACE_TEST_DOWNLOAD=1 $(PY) -m pytest -q
 
 test-all: $(STAMP)
-	$(PY) -m pytest -q -m "slow or not slow"
+	CARIFACE_TEST_DOWNLOAD=1 $(PY) -m pytest -q -m "slow or not slow"
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_solve.py

@@ -24,44 +24,53 @@ from cariface.utils.run import instantiate_list, resume_checkpoint, task_wrapper
 log = logging.getLogger("cariface.train")
 
 
-def training_meshes(datamodule, max_meshes: int | None = None):
-    """(N, V, 3) float64 training meshes of a data module (those with a vertex file).
+def pca_training_data(datamodule, max_meshes: int | None = None):
+    """What the DR PCA is built from: training vertex files or meshes.
 
-    Reads ``datamodule.train_meshes()`` when the module offers it, else the
-    records of ``datamodule.train_set``.
+    Returns a list of ``.npy`` paths of the data module's training split when it
+    reads a dataset folder (``datamodule.root``), else the ``(N, V, 3)`` meshes of
+    ``datamodule.train_meshes()``; at most ``max_meshes`` of them, evenly spread.
     """
     import numpy as np
 
     if hasattr(datamodule, "train_meshes"):
-        meshes = np.asarray(datamodule.train_meshes(), dtype=np.float64)
+        items = np.asarray(datamodule.train_meshes(), dtype=np.float64)
     else:
-        if datamodule.train_set is None:
-            datamodule.setup("fit")
-        from cariface.data.formats import read_vertices
+        from cariface.model.pca import dataset_vertex_files
 
-        recs = [r for r in datamodule.train_set.records if getattr(r, "vertex_path", None)]
-        meshes = np.stack([read_vertices(r.vertex_path) for r in recs]) if recs else np.zeros((0, 0, 3))
-    if max_meshes is not None and len(meshes) > int(max_meshes):
-        meshes = meshes[np.linspace(0, len(meshes) - 1, int(max_meshes)).round().astype(int)]
-    return meshes
+        items = dataset_vertex_files(datamodule.root, "train")
+    if max_meshes is not None and len(items) > int(max_meshes):
+        pick = np.linspace(0, len(items) - 1, int(max_meshes)).round().astype(int)
+        items = items[pick] if isinstance(items, np.ndarray) else [items[i] for i in pick]
+    return items
 
 
 def init_decoder_pca(model, datamodule, settings: dict[str, Any]) -> bool:
     """Initialise the decoder's last layer from the DR PCA of the training meshes.
 
+    ``settings``: ``num_components`` (default: the decoder's basis size),
+    ``max_meshes``, ``source`` ("encoded" | "fitted"), ``cache_dir``.
     Returns False (and logs why) when there are no training meshes.
     """
     from cariface.model.pca import load_or_build_pca
 
     settings = dict(settings or {})
-    meshes = training_meshes(datamodule, settings.pop("max_meshes", None))
-    if len(meshes) == 0:
-        log.warning("model.pca_init=true but the training set has no meshes; default initialisation kept")
+    try:
+        items = pca_training_data(datamodule, settings.pop("max_meshes", None))
+    except (FileNotFoundError, ValueError) as exc:
+        items, why = [], str(exc)
+    else:
+        why = "the training split lists no vertex files"
+    if len(items) == 0:
+        log.warning("model.pca_init=true but no training meshes (%s); default initialisation kept", why)
         return False
-    k = int(settings.pop("num_components", model.decoder.basis_size))
-    pca = load_or_build_pca(meshes, model.deformation, num_components=min(k, model.decoder.basis_size), **settings)
+    k = min(int(settings.pop("num_components", model.decoder.basis_size)), model.decoder.basis_size)
+    pca = load_or_build_pca(items, model.template, n_components=k, source=settings.pop("source", "encoded"),
+                            cache_dir=settings.pop("cache_dir", None), dm=model.deformation)
+    if settings:
+        raise ValueError(f"unknown model.pca settings {sorted(settings)}")
     model.init_decoder_from_pca(pca.mean, pca.components, pca.explained_variance)
-    log.info("decoder initialised from a DR PCA of %d meshes (%d components)", len(meshes), len(pca.explained_variance))
+    log.info("decoder initialised from a DR PCA of %d meshes (%d components)", len(items), pca.n_components)
     return True
 
 
@@ -125,13 +134,16 @@ def train(cfg: DictConfig, objects: dict | None = None) -> tuple[dict, dict]:
             datamodule.setup("fit")
             init_decoder_pca(model, datamodule, OmegaConf.to_container(cfg.model.get("pca") or {}, resolve=True))
         trainer.fit(model, datamodule=datamodule, ckpt_path=ckpt_path)
+        if not trainer.interrupted and not trainer.fast_dev_run:
+            # the last step's checkpoint (the periodic one may lag behind by up to N steps)
+            trainer.save_checkpoint(f"{cfg.paths.output_dir}/checkpoints/last.ckpt")
     train_metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
 
     test_metrics: dict[str, float] = {}
     if cfg.get("test", True):
         best = None
-        for cb in callbacks:
-            if isinstance(cb, L.pytorch.callbacks.ModelCheckpoint) and cb.best_model_path:
+        for cb in callbacks:  # the checkpoint callback that monitors a metric (val/nme_iod)
+            if isinstance(cb, L.pytorch.callbacks.ModelCheckpoint) and cb.monitor and cb.best_model_path:
                 best = cb.best_model_path
         if best is None:
             log.warning("no best checkpoint (no validation ran?): testing the current weights")

@@ -226,13 +226,41 @@ def test_synthetic_round_trip(tmp_path):
     synth = pytest.importorskip("cariface.synth")
     if not hasattr(synth, "ensure_dataset"):
         pytest.skip("cariface.synth.ensure_dataset is not available yet")
-    dm = CariDataModule(source="synthetic", synthetic={"num_samples": 6, "seed": 0}, cache_root=str(tmp_path),
-                        template="dataset", batch_size=2, val_fraction=0.0, flip_prob=0.0)
+    try:  # the synth tests' toy face model keeps this offline and fast
+        from tests.synth.conftest import toy_face_model
+    except ImportError:
+        pytest.skip("tests.synth.conftest.toy_face_model is not available")
+    fm = toy_face_model()
+    t = fm.template
+    npz = tmp_path / "toy_face.npz"
+    np.savez(npz, vertices=t.vertices, faces=t.faces, landmarks=t.landmarks, contour_candidates=t.contour_candidates,
+             mirror=t.mirror, id_basis=fm.id_basis, id_std=fm.id_std, exp_basis=fm.exp_basis, exp_std=fm.exp_std)
+    settings = {"num_samples": 12, "seed": 0, "face_model": str(npz), "image_size": 96, "test_fraction": 0.25,
+                "artist_fraction": 0.5, "batch_size": 12}
+    kw = dict(source="synthetic", synthetic=settings, cache_root=str(tmp_path / "cache"), template="dataset",
+              batch_size=3, image_size=64, val_fraction=0.0, flip_prob=0.5)
+    dm = CariDataModule(**kw)
     dm.prepare_data()
     dm.setup("fit")
+    assert dm.root.parent == tmp_path / "cache"
+    assert dm.num_vertices == t.num_vertices and dm.template.mirror is not None
     b = first_batch(dm, 0)
-    assert b["image"].shape == (2, 3, 224, 224) and b["vertices"].shape == (2, dm.num_vertices, 3)
-    assert set(b["domain"]) <= {"artist", "augmented"}
+    assert b["image"].shape == (3, 3, 64, 64) and b["vertices"].shape == (3, t.num_vertices, 3)
+    assert b["has_vertices"].all() and set(b["domain"]) <= {"artist", "augmented"}
+    n_train, n_test = len(dm.train_set), len(dm.test_set)
+    assert n_train + n_test == 12 and n_test >= 1
+    # the vertices come back as written: (3, V) files -> (V, 3), zero mean
+    rec = dm.train_set.records[0]
+    s = dm.train_set.load(0, seed=1)
+    v = np.load(rec.vertex_path).T
+    if not np.allclose(s["vertices"].numpy(), v, atol=1e-5):  # the sample was flipped
+        np.testing.assert_allclose(s["vertices"].numpy(), v[t.mirror] * [-1, 1, 1], atol=1e-5)
+    # the paper's first ablation: no augmented samples in training, test split unchanged
+    doms = {r.domain for r in dm.train_set.records}
+    no_aug = CariDataModule(**{**kw, "use_augmented": False})
+    no_aug.setup("fit")
+    assert {r.domain for r in no_aug.train_set.records} == doms - {"augmented"}
+    assert len(no_aug.test_set) == n_test
 
 
 def test_lightning_trainer_runs_on_the_datamodule(tmp_path):
@@ -265,3 +293,26 @@ def test_lightning_trainer_runs_on_the_datamodule(tmp_path):
     trainer.fit(Tiny(), datamodule=dm)
     out = trainer.test(Tiny(), datamodule=dm, verbose=False)
     assert np.isfinite(out[0]["test/loss"])
+
+
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        ({"source": "lfw"}, "source"),
+        ({"border": "wrap"}, "border"),
+        ({"crop_mode": "box"}, "crop_mode"),
+        ({"on_bad_sample": "ignore"}, "on_bad_sample"),
+        ({"flip_prob": 2.0}, "flip_prob"),
+        ({"val_fraction": 1.0}, "val_fraction"),
+        ({"crop_scale": 0.0}, "crop_scale"),
+        ({"augment": {"rotation": 3}}, "rotation"),
+    ],
+)
+def test_bad_options_are_refused(tmp_path, kw, match):
+    with pytest.raises(ValueError, match=match):
+        make_dm(tmp_path, **kw)
+
+
+def test_release_without_root_is_refused():
+    with pytest.raises(ValueError, match="root"):
+        CariDataModule(source="release")

@@ -192,3 +192,27 @@ def test_caricature_data_layout_split_is_by_name(tmp_path):
     sub = write_caricature_data(tmp_path / "sub", n=6, subfolders=True)
     allr = read_caricature_data(sub, "all")[0]
     assert sorted(r.name for r in allr)[:2] == ["part0/0.jpg", "part0/2.jpg"]
+
+
+def test_writers_round_trip(tmp_path):
+    from cariface.data.formats import write_landmarks, write_release_lists, write_vertices
+
+    rng = np.random.default_rng(0)
+    lm = rng.uniform(0, 60, (68, 2))
+    v = rng.normal(size=(25, 3))
+    cv2.imwrite(str(tmp_path / "a.png"), rng.integers(0, 255, (64, 64, 3), dtype=np.uint8))
+    write_landmarks(tmp_path / "a.npy", lm)
+    write_landmarks(tmp_path / "a.txt", lm)
+    write_vertices(tmp_path / "v.npy", v)
+    assert np.load(tmp_path / "v.npy").shape == (3, 25)
+    write_release_lists(tmp_path, "train", [tmp_path / "a.png"], ["a.npy"], [tmp_path / "v.npy"])
+    assert (tmp_path / "train_images.txt").read_text() == "a.png\n"
+    (rec,), _ = read_release(tmp_path, "train")
+    np.testing.assert_array_equal(rec.landmarks, lm)
+    np.testing.assert_allclose(read_landmarks(tmp_path / "a.txt"), lm, atol=1e-6)
+    np.testing.assert_array_equal(read_vertices(rec.vertex_path), v)
+    assert not list(tmp_path.glob(".*.tmp"))
+    with pytest.raises(ValueError, match="equally long"):
+        write_release_lists(tmp_path, "test", ["a.png"], [])
+    with pytest.raises(ValueError, match=r"\(68, 2\)"):
+        write_landmarks(tmp_path / "b.npy", lm[:10])

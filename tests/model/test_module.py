@@ -67,11 +67,12 @@ def test_geometry_finite_with_rotations_near_pi(template):
 
 
 def test_overfit_cuts_training_loss_tenfold(template):
+    """Forty Adam steps on two samples cut E = E_ver + 1e-2 E_lan by at least 10x."""
     L.seed_everything(0)
-    dm = ToyFaceData(template, num_train=2, num_val=2, num_test=2, image_size=64, batch_size=2)
+    dm = ToyFaceData(template, num_train=2, num_val=2, num_test=2, image_size=32, batch_size=2)
     dm.setup()
-    m = _model(template, optimizer={"_target_": "torch.optim.Adam", "_partial_": True, "lr": 1e-3},
-               lambda_lan=1e-2)
+    m = _model(template, image_size=32, lambda_lan=1e-2,
+               optimizer={"_target_": "torch.optim.Adam", "_partial_": True, "lr": 5e-4})
     opt = m.configure_optimizers()
     batch = next(iter(dm.train_dataloader()))
     m.train()
@@ -84,7 +85,7 @@ def test_overfit_cuts_training_loss_tenfold(template):
         opt.zero_grad()
         loss.backward()
         opt.step()
-        losses.append(float(loss))
+        losses.append(loss.item())
     assert all(math.isfinite(x) for x in losses)
     assert min(losses[-5:]) < losses[0] / 10, losses
 

@@ -14,14 +14,20 @@ interpolation matrix resamples the identity and expression bases.
 
 The region kept is bounded below by the BFM jaw line (landmarks 4..12) lowered
 by a small margin (so the chin and the lower border of the jaw are inside and
-the neck is not), at the sides by |theta| <= THETA_SIDE (in front of the ears),
-and above by the extent of the BFM data (the forehead).
+the neck is not), at the sides by the contour landmarks moved back by
+SIDE_MARGIN (in front of the ears), and above by the extent of the BFM data
+(the forehead). The triangles bridging the closed lips are removed (a mouth
+slit). docs/template.md describes the steps and the resulting figures.
 """
 
 from __future__ import annotations
 
+import hashlib
+from pathlib import Path
+
 import numpy as np
 import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial import Delaunay, cKDTree
 import matplotlib.tri as mtri
@@ -30,13 +36,20 @@ from matplotlib.path import Path as MplPath
 from cariface.geometry.landmarks import IBUG68_FLIP
 
 # Bump when anything below changes the derived arrays (it keys the cache).
-BUILD_VERSION = "grid-v3"
+BUILD_VERSION = "grid-v9"
+# The hash of this file as imported also keys the cache, so an edit never reuses stale arrays
+# (taken at import: a process that loaded older code must not name its output after newer code).
+BUILD_CODE_HASH = hashlib.sha256(Path(__file__).read_bytes()).hexdigest()[:10]
 
 R_PARAM = 100_000.0  # BFM units per radian in the (R theta, y) parametrisation
 GRID_STEP = 2_600.0  # BFM units (about 2.6 mm)
-THETA_SIDE = np.deg2rad(81.0)  # in front of the ears (BFM contour landmarks 0/16 sit at about 76 deg)
+THETA_SIDE = np.deg2rad(81.0)  # never beyond this: the ears (BFM contour landmarks 0/16 sit at about 76 deg)
+SIDE_MARGIN = np.deg2rad(4.0)  # how far behind the contour landmarks 0..4 / 12..16 the mesh extends
 JAW_MARGIN = 4_000.0  # how far below the BFM jaw line the mesh extends, BFM units
 COVERAGE = 2_500.0  # a node needs a BFM point this close in parameter space
+NOSE_SMOOTH_STEPS = 15  # Taubin smoothing (step pairs) of the nose underside (see _smooth_nose)
+NOSE_SMOOTH_RATE = 0.5
+NOSE_SMOOTH_PAD = 4_400.0  # BFM units added to the nose's half width (and 1.3x to its half height)
 TARGET_RMS = 0.5  # template units: RMS distance of the vertices from their centroid
 NUM_CANDIDATES = 10  # silhouette candidates per contour landmark
 CANDIDATE_FRONT = 0.7  # candidates run to this fraction of the landmark's |theta| (a bit inside it)
@@ -48,23 +61,28 @@ def _param(points: np.ndarray) -> np.ndarray:
 
 
 def _region_polygon(lm_uv: np.ndarray, top: float) -> np.ndarray:
-    """Symmetric polygon (P,2) in (R theta, y) bounding the kept region below and at the sides."""
-    side = R_PARAM * THETA_SIDE
-    # Mirror-average the jaw landmarks 4..12 so the region is exactly symmetric.
-    jaw = []
-    for j in range(8, 13):
-        u = 0.5 * (abs(lm_uv[j, 0]) + abs(lm_uv[16 - j, 0])) if j != 8 else 0.0
-        v = 0.5 * (lm_uv[j, 1] + lm_uv[16 - j, 1]) - JAW_MARGIN
-        jaw.append((u, v))
-    right = jaw + [(side, jaw[-1][1]), (side, top)]
+    """Symmetric polygon (P,2) in (R theta, y) bounding the kept region below and at the sides.
+
+    Below: the jaw line (landmarks 8..12 and mirrors) lowered by JAW_MARGIN. Sides: the contour
+    landmarks 12..16 moved back by SIDE_MARGIN (at most THETA_SIDE); behind that, between the ear
+    lobe and the jaw angle, the surface runs nearly along the parametrisation's rays and folds
+    under identity changes.
+    """
+    # Mirror-average the landmarks so the region is exactly symmetric.
+    sym_u = lambda j: 0.5 * (abs(lm_uv[j, 0]) + abs(lm_uv[16 - j, 0]))  # noqa: E731
+    sym_v = lambda j: 0.5 * (lm_uv[j, 1] + lm_uv[16 - j, 1])  # noqa: E731
+    side = lambda j: min(sym_u(j) + R_PARAM * SIDE_MARGIN, R_PARAM * THETA_SIDE)  # noqa: E731
+    right = [(0.0 if j == 8 else sym_u(j), sym_v(j) - JAW_MARGIN) for j in range(8, 13)]
+    right.append((side(12), sym_v(12) - JAW_MARGIN))
+    right += [(side(j), sym_v(j)) for j in range(13, 17)]
+    right.append((side(16), top))
     left = [(-u, v) for (u, v) in reversed(right)]
     return np.array(left + right[1:], dtype=np.float64)
 
 
 def _grid_mask(bfm_uv: np.ndarray, lm_uv: np.ndarray, loc: "_Locator") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Boolean node mask (rows, cols) of the grid, with the node coordinates u (cols,) and v (rows,)."""
-    side = R_PARAM * THETA_SIDE
-    ncol = int(np.ceil(side / GRID_STEP))
+    ncol = int(np.ceil(R_PARAM * THETA_SIDE / GRID_STEP))
     u = GRID_STEP * np.arange(-ncol, ncol + 1)
     lo = bfm_uv[:, 1].min()
     hi = bfm_uv[:, 1].max()
@@ -127,7 +145,7 @@ def _clean(faces: np.ndarray) -> np.ndarray:
         inv = inv.ravel()
         fid = np.tile(np.arange(len(faces)), 3)
         adj = sp.coo_matrix((np.ones_like(fid), (fid, inv)), shape=(len(faces), inv.max() + 1)).tocsr()
-        ncomp, lab = sp.csgraph.connected_components(adj @ adj.T, directed=False)
+        ncomp, lab = connected_components(adj @ adj.T, directed=False)
         if ncomp > 1:
             faces = faces[lab == np.argmax(np.bincount(lab))]
         if len(faces) == n0:
@@ -225,6 +243,32 @@ def _interpolation_matrix(bfm_uv: np.ndarray, nodes_uv: np.ndarray, loc: _Locato
     return sp.csr_matrix((w.ravel(), (rows, ids.ravel())), shape=(len(nodes_uv), len(bfm_uv)))
 
 
+def _smooth_nose(W: sp.csr_matrix, faces: np.ndarray, nodes_uv: np.ndarray, lm_uv: np.ndarray) -> sp.csr_matrix:
+    """Taubin-smooth the interpolation rows (V, N) around the nose tip and nostrils.
+
+    There the surface runs almost along the parametrisation's rays and the resampled grid comes out
+    jagged (dihedral angles up to 135 degrees). Smoothing the interpolation matrix rather than the
+    vertices keeps the bases consistent with the template. The weight falls smoothly from 1 at the
+    nose's underside to 0 at an ellipse around it (landmarks 30..35), so there is no seam.
+    """
+    nv = len(nodes_uv)
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    A = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(nv, nv))
+    A = ((A + A.T) > 0).astype(np.float64).tocsr()
+    P = sp.diags(1.0 / np.asarray(A.sum(axis=1)).ravel()) @ A  # neighbour average
+    cv = 0.5 * (lm_uv[30, 1] + lm_uv[33, 1])
+    hu = 0.65 * abs(lm_uv[35, 0] - lm_uv[31, 0]) + NOSE_SMOOTH_PAD
+    hv = abs(lm_uv[30, 1] - lm_uv[33, 1]) + 1.3 * NOSE_SMOOTH_PAD
+    d2 = (nodes_uv[:, 0] / hu) ** 2 + ((nodes_uv[:, 1] - cv) / hv) ** 2
+    m = np.clip(1.0 - d2, 0.0, 1.0) ** 2
+    # Taubin's lambda|mu steps: smooth without shrinking the nose.
+    for k in range(2 * NOSE_SMOOTH_STEPS):
+        rate = NOSE_SMOOTH_RATE if k % 2 == 0 else -NOSE_SMOOTH_RATE - 0.03
+        W = (W + sp.diags(rate * m) @ (P @ W - W)).tocsr()
+    W.eliminate_zeros()
+    return W
+
+
 def _assign_landmarks(verts: np.ndarray, cols: np.ndarray, target: np.ndarray, mirror: np.ndarray,
                       lip_side: np.ndarray) -> np.ndarray:
     """Distinct, mirror-consistent vertex ids (68,) nearest to the (symmetric) target points (68,3).
@@ -248,8 +292,12 @@ def _assign_landmarks(verts: np.ndarray, cols: np.ndarray, target: np.ndarray, m
     return out
 
 
-def _candidates(verts, rows, cols, landmarks, v_rows) -> np.ndarray:
-    """(17, K) silhouette candidates: row j runs back -> front along the landmark's grid row (see docs)."""
+def _candidates(rows: np.ndarray, cols: np.ndarray, landmarks: np.ndarray) -> np.ndarray:
+    """(17, K) silhouette candidates: row j runs back -> front along the landmark's grid row (see docs).
+
+    rows, cols: (V,) grid row and signed column of each vertex; landmarks: (68,) vertex ids.
+    Every row includes its landmark's vertex.
+    """
     K = NUM_CANDIDATES
     out = np.zeros((17, K), dtype=np.int64)
     for j in range(17):
@@ -273,6 +321,9 @@ def _candidates(verts, rows, cols, landmarks, v_rows) -> np.ndarray:
         idx = np.unique(np.round(np.linspace(0, len(sel) - 1, K)).astype(int))
         if len(idx) < K:
             raise ValueError(f"contour row {j} has only {len(sel)} vertices (need {K})")
+        # Put the landmark itself in (replacing the nearest sample keeps the order strict).
+        pos = int(np.flatnonzero(sel == lm)[0])
+        idx[np.argmin(np.abs(idx - pos))] = pos
         out[j] = sel[idx]
     return out
 
@@ -287,7 +338,8 @@ def build_face_model_arrays(bfm: dict[str, np.ndarray]) -> dict[str, np.ndarray]
         viewer), faces (F,3) int64 (counter-clockwise seen from outside), landmarks (68,) int64,
         contour_candidates (17,K) int64, mirror (V,) int64, grid_rc (V,2) int64 (row, signed column),
         id_basis (40,V,3) / exp_basis (10,V,3) float64 template units per unit coefficient,
-        id_std (40,) / exp_std (10,) float64, scale () float64 (template units per BFM unit).
+        id_std (40,) / exp_std (10,) float64, scale () float64 (template units per BFM unit),
+        axis_z () float64 (the cylinder axis x = 0, z = axis_z, template units).
     """
     mean = np.asarray(bfm["mean"], dtype=np.float64)
     ids = np.asarray(bfm["landmark_ids"], dtype=np.int64)
@@ -315,11 +367,12 @@ def build_face_model_arrays(bfm: dict[str, np.ndarray]) -> dict[str, np.ndarray]
     except KeyError as e:
         raise ValueError(f"template grid is not mirror symmetric at node {e}") from e
     nodes_uv = np.stack([u[used % ncols], v[rows]], axis=1)
-    W = _interpolation_matrix(bfm_uv, nodes_uv, loc, knots)
+    W = _smooth_nose(_interpolation_matrix(bfm_uv, nodes_uv, loc, knots), faces, nodes_uv, lm_uv)
     verts = W @ mean
     flipx = np.array([-1.0, 1.0, 1.0])
     verts = 0.5 * (verts + verts[mirror] * flipx)
     centre = verts.mean(axis=0)
+    centre[0] = 0.0  # exactly, for the symmetric mesh: keeps the midline at x == 0
     rms = np.sqrt(((verts - centre) ** 2).sum(axis=1).mean())
     scale = TARGET_RMS / rms
     verts = (verts - centre) * scale
@@ -332,7 +385,7 @@ def build_face_model_arrays(bfm: dict[str, np.ndarray]) -> dict[str, np.ndarray]
     target = (mean[ids] - centre) * scale
     target = 0.5 * (target + target[IBUG68_FLIP] * flipx)
     landmarks = _assign_landmarks(verts, cols, target, mirror, _lip_side(nodes_uv, knots))
-    cand = _candidates(verts, rows, cols, landmarks, v)
+    cand = _candidates(rows, cols, landmarks)
     return {
         "vertices": verts,
         "faces": faces,
@@ -345,4 +398,6 @@ def build_face_model_arrays(bfm: dict[str, np.ndarray]) -> dict[str, np.ndarray]
         "id_std": np.asarray(bfm["id_std"], dtype=np.float64),
         "exp_std": np.asarray(bfm["exp_std"], dtype=np.float64),
         "scale": np.float64(scale),
+        # The parametrisation's vertical axis (x = 0, z = axis_z) in template units.
+        "axis_z": np.float64(-centre[2] * scale),
     }

@@ -12,7 +12,7 @@ import numpy as np
 
 from cariface.geometry.template import Template
 
-from .build import BUILD_VERSION, build_face_model_arrays
+from .build import BUILD_CODE_HASH, BUILD_VERSION, build_face_model_arrays
 from .fetch import BFM_WHEEL_SHA256, fetch_bfm_arrays
 
 CACHE_ENV = "CARIFACE_CACHE"
@@ -27,7 +27,7 @@ LICENSE_NOTE = (
 )
 
 _ARRAY_KEYS = ("vertices", "faces", "landmarks", "contour_candidates", "mirror", "grid_rc",
-               "id_basis", "exp_basis", "id_std", "exp_std", "scale")
+               "id_basis", "exp_basis", "id_std", "exp_std", "scale", "axis_z")
 
 
 @dataclass(frozen=True)
@@ -96,9 +96,9 @@ def default_cache_dir() -> Path:
 
 
 def cache_path(cache_dir: str | os.PathLike | None = None) -> Path:
-    """Where the derived arrays live: keyed by the build version and the source wheel's hash."""
+    """Where the derived arrays live: keyed by the build version, the build code and the source wheel's hash."""
     root = Path(cache_dir).expanduser() if cache_dir is not None else default_cache_dir()
-    return root / "face_model" / f"bfm_{BUILD_VERSION}_{BFM_WHEEL_SHA256[:16]}.npz"
+    return root / "face_model" / f"bfm_{BUILD_VERSION}_{BUILD_CODE_HASH}_{BFM_WHEEL_SHA256[:16]}.npz"
 
 
 def _save_npz_atomic(path: Path, arrays: dict[str, np.ndarray]) -> None:
@@ -107,6 +107,7 @@ def _save_npz_atomic(path: Path, arrays: dict[str, np.ndarray]) -> None:
     try:
         with os.fdopen(fd, "wb") as f:
             np.savez(f, **arrays)
+        os.chmod(tmp, 0o644)  # mkstemp makes 0600 files; the cache may be shared
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -126,6 +127,7 @@ def _from_arrays(a: dict[str, np.ndarray], source: str) -> FaceModel:
         mirror=np.ascontiguousarray(a["mirror"], dtype=np.int64),
         name=TEMPLATE_NAME,
         extras={"grid_rc": np.asarray(a["grid_rc"], dtype=np.int64), "bfm_scale": float(a["scale"]),
+                "axis_z": float(a["axis_z"]),
                 "license": LICENSE_NOTE},
     )
     return FaceModel(

@@ -27,6 +27,9 @@ from .formats import (
     read_reference_testset,
     read_release,
     read_vertices,
+    write_landmarks,
+    write_release_lists,
+    write_vertices,
 )
 from .inference import prepare_image
 from .transforms import AugmentConfig, build_augmentation, hflip_sample, mirror_vertices, to_image, to_tensor
@@ -61,4 +64,7 @@ __all__ = [
     "to_tensor",
     "uncrop_landmarks",
     "warp_crop",
+    "write_landmarks",
+    "write_release_lists",
+    "write_vertices",
 ]

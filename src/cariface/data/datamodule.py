@@ -29,12 +29,16 @@ def _plain(x):
     return x
 
 
-def _worker_init(_worker_id: int) -> None:
+def _worker_init(worker_id: int) -> None:
     # OpenCV's own thread pool inside forked loader workers oversubscribes the
     # cores and can dead-lock; the workers already run in parallel.
     import cv2
+    from lightning.fabric.utilities.seed import pl_worker_init_function
 
     cv2.setNumThreads(0)
+    # Lightning only adds its worker seeding when a loader has no worker_init_fn;
+    # keep it, so that workers of different DDP ranks draw different augmentations.
+    pl_worker_init_function(worker_id)
 
 
 class CariDataModule(L.LightningDataModule):
@@ -258,13 +262,18 @@ class CariDataModule(L.LightningDataModule):
             self.train_set = self._dataset(train, self.train_options)
             self.val_set = self._dataset(val, self.eval_options) if val else None
         if stage in (None, "test", "predict", "fit", "validate") and self.test_set is None:
-            try:
+            # For fit/validate the test split is optional (it backs up an empty
+            # validation split); test/predict need it.
+            if stage in ("test", "predict") or self._has_test_split():
                 test = self._read("test")
-            except FileNotFoundError:
-                if stage in ("test", "predict"):
-                    raise
+            else:
                 test = []
             self.test_set = self._dataset(test, self.eval_options) if test else None
+
+    def _has_test_split(self) -> bool:
+        if self.source == "caricature_data":
+            return True
+        return (self.root / "test_images.txt").is_file() or (self.root / "test.txt").is_file()
 
     # ------------------------------------------------------------------ loaders
 

@@ -9,7 +9,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from .crop import crop_from_landmarks, crop_full_image, crop_landmarks
+from .crop import border_flag, crop_from_landmarks, crop_full_image, crop_landmarks
 from .formats import BadSampleError, SampleRecord, read_image, read_vertices
 from .transforms import AugmentConfig, apply_augmentation, build_augmentation, hflip_sample, to_tensor
 
@@ -39,6 +39,14 @@ class SampleOptions:
             raise ValueError(f"flip_prob must be in [0, 1], got {self.flip_prob}")
         if self.image_size < 8:
             raise ValueError(f"image_size must be >= 8 pixels, got {self.image_size}")
+        if not self.crop_scale > 0:
+            raise ValueError(f"crop_scale must be > 0, got {self.crop_scale}")
+        if not (0 <= self.crop_jitter < 0.5 and 0 <= self.crop_scale_jitter < 1):
+            raise ValueError(
+                f"crop_jitter must be in [0, 0.5) and crop_scale_jitter in [0, 1), "
+                f"got {self.crop_jitter}, {self.crop_scale_jitter}"
+            )
+        border_flag(self.border)  # ValueError naming the allowed values
 
     @property
     def random(self) -> bool:

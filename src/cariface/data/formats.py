@@ -137,8 +137,8 @@ def read_landmarks(path: str | Path) -> np.ndarray:
     """Read a 68-point landmark file.
 
     Args:
-        path: ``.npy`` holding (68, 2) (or (2, 68)) pixel (x, y), or a text file
-            (``.txt`` / ``.pts``-free plain text) with 68 lines ``x y``.
+        path: ``.npy`` holding (68, 2) (or (2, 68)) pixel (x, y), or a plain text file
+            (e.g. ``.txt``) of 68 lines ``x y``.
     Returns:
         (68, 2) float64 pixel (x, y), finite.
     Raises:
@@ -283,9 +283,12 @@ def _domain_from_meta(root: Path, image_path: Path, default: str) -> str:
     if not meta.is_file():
         return default
     try:
-        return str(json.loads(meta.read_text()).get("domain", default))
+        data = json.loads(meta.read_text())
     except (ValueError, OSError) as err:
         raise BadSampleError(f"meta file {meta}: expected a JSON object with 'domain' ({err})") from None
+    if not isinstance(data, dict):
+        raise BadSampleError(f"meta file {meta}: expected a JSON object, got {type(data).__name__}")
+    return str(data.get("domain", default))
 
 
 # ----------------------------------------------------------------------------- layouts
@@ -448,3 +451,105 @@ def read_caricature_data(
         except (ValueError, FileNotFoundError) as err:
             bad(name, err)
     return out, bad.skipped
+
+
+# ----------------------------------------------------------------------------- writers
+
+
+def _atomic_write(path: Path, write) -> Path:
+    """Call ``write(tmp_path)`` on a temporary file next to ``path``, then move it into place."""
+    import os
+    import tempfile
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        write(Path(tmp))
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def write_landmarks(path: str | Path, landmarks: np.ndarray) -> Path:
+    """Write a landmark file atomically (``.npy`` float64, or text ``x y`` lines for other suffixes).
+
+    Args:
+        path: destination.
+        landmarks: (68, 2) pixel (x, y).
+    Returns:
+        the path; :func:`read_landmarks` reads it back.
+    """
+    lm = np.asarray(landmarks, dtype=np.float64)
+    if lm.shape != (NUM_LANDMARKS, 2) or not np.isfinite(lm).all():
+        raise ValueError(f"landmarks for {path} must be finite (68, 2), got {lm.shape}")
+    path = Path(path)
+    if path.suffix.lower() == ".npy":
+        def write(tmp: Path) -> None:
+            with open(tmp, "wb") as fh:
+                np.save(fh, lm)
+    else:
+        def write(tmp: Path) -> None:
+            np.savetxt(tmp, lm, fmt="%.6f")
+    return _atomic_write(path, write)
+
+
+def write_vertices(path: str | Path, vertices: np.ndarray) -> Path:
+    """Write one mesh's vertices atomically in the release format, a (3, V) float64 ``.npy``.
+
+    Args:
+        path: destination ``.npy``.
+        vertices: (V, 3) template units.
+    Returns:
+        the path; :func:`read_vertices` reads it back as (V, 3).
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    if v.ndim != 2 or v.shape[1] != 3:
+        raise ValueError(f"vertices for {path} must have shape (V, 3), got {v.shape}")
+
+    def write(tmp: Path) -> None:
+        with open(tmp, "wb") as fh:
+            np.save(fh, np.ascontiguousarray(v.T))
+
+    return _atomic_write(Path(path), write)
+
+
+def write_release_lists(
+    root: str | Path,
+    split: str,
+    images: list,
+    landmarks: list,
+    vertices: list | None = None,
+) -> list[Path]:
+    """Write the list files of one split of the release layout, each atomically.
+
+    Args:
+        root: dataset folder.
+        split: "train" or "test".
+        images, landmarks, vertices: equally long lists of paths (absolute, or relative to
+            ``root``); paths inside ``root`` are written relative to it.
+    Returns:
+        the list files written.
+    """
+    root = Path(root)
+    cols = {"images": images, "landmarks": landmarks}
+    if vertices is not None:
+        cols["vertex"] = vertices
+    if len({len(c) for c in cols.values()}) != 1:
+        raise ValueError(f"{split} lists must be equally long, got {[len(c) for c in cols.values()]}")
+    out = []
+    for key, paths in cols.items():
+        lines = []
+        for p in map(Path, paths):
+            if p.is_absolute():
+                try:
+                    p = p.resolve().relative_to(root.resolve())
+                except ValueError:
+                    pass  # outside root: keep it absolute
+            lines.append(p.as_posix())
+        text = "".join(f"{ln}\n" for ln in lines)
+        out.append(_atomic_write(root / f"{split}_{key}.txt", lambda tmp, t=text: tmp.write_text(t)))
+    return out

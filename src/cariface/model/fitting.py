@@ -267,21 +267,13 @@ def edge_energy(
     return (ring.edge_weight * (res * res).sum(-1)).sum(-1)
 
 
-def _per_vertex_apply(mat: torch.Tensor, basis: torch.Tensor) -> torch.Tensor:
-    """``mat`` (B, V, k, q) times ``basis`` (V, q, n) per vertex -> (B, V, k, n).
+def _normal_equations(basis: CombinationBasis, w_r, w_s, a, bm, hessian: bool = True, transforms=None):
+    """``J^T J`` (B, 2n, 2n) or None, ``J^T r`` (B, 2n) and the energy (B,) at ``(w_r, w_s)``.
 
-    One batched GEMM over vertices: torch's einsum/matmul broadcasting is several times slower
-    for these small per-vertex products on CPU.
+    ``transforms``: ``basis.transforms(w_r, w_s)`` when already at hand.
     """
-    bsz, nv, k, q = mat.shape
-    out = torch.bmm(basis.transpose(1, 2), mat.permute(1, 3, 0, 2).reshape(nv, q, bsz * k))  # (V, n, B k)
-    return out.reshape(nv, -1, bsz, k).permute(2, 0, 3, 1)
-
-
-def _normal_equations(basis: CombinationBasis, w_r, w_s, a, bm, hessian: bool = True):
-    """``J^T J`` (B, 2n, 2n) or None, ``J^T r`` (B, 2n) and the energy (B,) at ``(w_r, w_s)``."""
     bsz, n, nv = w_r.shape[0], basis.n, basis.nv
-    phi, rot, s = basis.transforms(w_r, w_s)
+    phi, rot, s = basis.transforms(w_r, w_s) if transforms is None else transforms
     ca, cb = left_jacobian(phi)
     k = skew(phi)
     eye = torch.eye(3, dtype=phi.dtype, device=phi.device)
@@ -296,14 +288,22 @@ def _normal_equations(basis: CombinationBasis, w_r, w_s, a, bm, hessian: bool = 
     energy = _energy(rot, s, basis.gram, a, bm)
     if not hessian:
         return None, jtr, energy
+    r_b, d_b = basis.r, basis.d
     p = sc @ s
     nmat = torch.diagonal(p, dim1=-2, dim2=-1).sum(-1)[..., None, None] * eye - p
     m = jr.transpose(-1, -2) @ nmat @ jr
     # ax(D_m C S) for every m: a fixed linear map of D_m's 9 entries (a, c), built from S C.
     y = -torch.einsum("kab,xvbc->xvkac", _levi_civita(p.dtype, p.device), sc).reshape(bsz, nv, 3, 9)
     wmat = jr.transpose(-1, -2) @ y
-    right = torch.cat((_per_vertex_apply(m, basis.r), _per_vertex_apply(wmat, basis.d)), -1)
-    top = basis.r.reshape(nv * 3, n).T @ right.reshape(bsz, nv * 3, 2 * n)  # (B, n, 2n): [RR | RS]
+    rt = r_b.reshape(nv * 3, n).T
+    top = []
+    for b in range(bsz):
+        # Per mesh, the per-vertex products come out of bmm already laid out (3V, n) for the
+        # big GEMM; batching meshes here costs more in permuting copies than it saves.
+        rr = rt @ torch.bmm(m[b], r_b).reshape(nv * 3, n)
+        rs = rt @ torch.bmm(wmat[b], d_b).reshape(nv * 3, n)
+        top.append(torch.cat((rr, rs), 1))
+    top = torch.stack(top)  # (B, n, 2n): [RR | RS]
     rs = top[..., n:]
     jtj = torch.cat((top, torch.cat((rs.transpose(1, 2), basis.ss.expand(bsz, -1, -1)), 2)), 1)
     jtj = 0.5 * (jtj + jtj.transpose(1, 2))
@@ -333,8 +333,8 @@ def fit_combination(
     targets: torch.Tensor | None,
     *,
     target_edges: torch.Tensor | None = None,
-    max_iter: int = 20,
-    rtol: float = 1e-5,
+    max_iter: int = 10,
+    rtol: float = 1e-3,
     damping: float = 1e-4,
     max_tries: int = 8,
     hessian_every: int = 1,
@@ -382,12 +382,18 @@ def fit_combination(
     iters = torch.zeros(bsz, dtype=torch.int64)
     energy = e0 = None
     jtj_all = basis.hessian_at_zero().expand(bsz, -1, -1).clone()
+    # Eq. 4 pieces at the current weights, kept from the accepted trial (w = 0: identity).
+    eye3 = torch.eye(3, dtype=torch.float64)
+    cur_phi = torch.zeros(bsz, basis.nv, 3, dtype=torch.float64)
+    cur_rot = eye3.expand(bsz, basis.nv, 3, 3).clone()
+    cur_s = cur_rot.clone()
     for it in range(max_iter):
         idx = active.nonzero()[:, 0]
         if idx.numel() == 0:
             break
         fresh = it > 0 and it % max(1, int(hessian_every)) == 0
-        jtj, jtr, en = _normal_equations(basis, w[idx, :n], w[idx, n:], a[idx], bm[idx], hessian=fresh)
+        jtj, jtr, en = _normal_equations(basis, w[idx, :n], w[idx, n:], a[idx], bm[idx], hessian=fresh,
+                                         transforms=(cur_phi[idx], cur_rot[idx], cur_s[idx]))
         if fresh:
             jtj_all[idx] = jtj
         jtj = jtj_all[idx]
@@ -405,12 +411,13 @@ def fit_combination(
             lhs = jtj[pid] + lam[mi, None, None] * torch.diag_embed(scale[pid])
             step = -torch.linalg.solve(lhs, jtr[pid])
             w_try = w[mi] + step
-            _, rot, s = basis.transforms(w_try[:, :n], w_try[:, n:])
+            phi, rot, s = basis.transforms(w_try[:, :n], w_try[:, n:])
             e_try = _energy(rot, s, gram, a[mi], bm[mi])
             ok = torch.isfinite(e_try) & (e_try < energy[mi])
             good = mi[ok]
             gain = energy[good] - e_try[ok]
             w[good] = w_try[ok]
+            cur_phi[good], cur_rot[good], cur_s[good] = phi[ok], rot[ok], s[ok]
             energy[good] = e_try[ok]
             iters[good] += 1
             lam[good] = torch.clamp(lam[good] / 3, min=1e-12)
@@ -471,8 +478,8 @@ def fit_meshes(
     dm=None,
     *,
     batch_size: int = 4,
-    max_iter: int = 20,
-    rtol: float = 1e-5,
+    max_iter: int = 10,
+    rtol: float = 1e-3,
     hessian_every: int = 1,
 ) -> FitResult:
     """Fit Eq. 5 weights to target meshes and report how well the combination reproduces them.

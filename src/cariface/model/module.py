@@ -159,6 +159,7 @@ class CariFaceModule(L.LightningModule):
         self.register_buffer("faces", torch.as_tensor(np.asarray(tpl.faces), dtype=torch.long), persistent=False)
         self.lambda_ver = float(lambda_ver)
         self.lambda_lan = float(lambda_lan)
+        self.fit_start_step: int | None = None
         self.test_outputs: dict[str, Any] = {}
         self._test_parts: list[dict[str, Any]] = []
 
@@ -195,6 +196,14 @@ class CariFaceModule(L.LightningModule):
         return project(gather_landmarks(vertices, ids), pose)
 
     # -------------------------------------------------------------- training
+    def on_train_start(self) -> None:
+        # after a resume the restored step shows here; kept for logs and tests
+        self.fit_start_step = int(self.trainer.global_step)
+        if self.fit_start_step:
+            import logging
+
+            logging.getLogger("cariface.train").info("training resumes at step %d", self.fit_start_step)
+
     def _losses(self, batch, out, lm2d):
         red = self.hparams.loss_reduction
         l_lan = landmark_loss(lm2d, batch["landmarks"].float(), red)

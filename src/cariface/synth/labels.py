@@ -9,6 +9,10 @@ occluding contour on that landmark's candidate line
 between consecutive candidates, where the camera-frame normal z changes sign
 from facing away to facing the camera. With several crossings the one that
 projects furthest out from the face centre wins.
+
+The template's candidate lines can stop short of the contour at large yaw;
+:func:`extend_candidates` continues them along the template's horizontal
+section towards the front (the generator does this by default).
 """
 
 from __future__ import annotations
@@ -18,6 +22,54 @@ from typing import NamedTuple
 import numpy as np
 
 from .render import project_points
+
+
+def extend_candidates(template, front: float = 0.15, max_points: int = 24) -> list[np.ndarray]:
+    """Candidate lines of the contour landmarks, continued towards the front of the face.
+
+    A template's lines may stop short of where the occluding contour lies at
+    large yaw (at 45-60 degrees it is well in front of the frontal jaw line).
+    Each line (except the chin's, row 8) is continued along the template's
+    horizontal section at the line's mean height, on the landmark's side, up
+    to ``front`` times the landmark vertex's angle around the vertical axis.
+
+    Args:
+        template: Template with ``landmarks`` (68,) and ``contour_candidates`` (17, K).
+        front: where the continued line stops, fraction of the landmark's angle.
+        max_points: at most this many added vertices per line.
+    Returns:
+        17 int64 arrays of vertex ids, each ordered back -> front.
+    """
+    v = np.asarray(template.vertices, dtype=np.float64)
+    f = np.asarray(template.faces)
+    e = v[f[:, [1, 2, 0]]] - v[f]
+    tol = 0.6 * float(np.median(np.linalg.norm(e, axis=-1)))
+    zc = v[:, 2].min()
+    lm = np.asarray(template.landmarks)
+    rows = []
+    for j, cand in enumerate(np.asarray(template.contour_candidates, dtype=np.int64)):
+        side = np.sign(v[lm[j], 0])
+        if j == 8 or side == 0:
+            rows.append(cand)
+            continue
+        ang = np.arctan2(side * v[:, 0], v[:, 2] - zc)
+        a_front = ang[cand].min()
+        a_stop = front * ang[lm[j]]
+        y = v[cand, 1].mean()
+        sel = np.nonzero((np.abs(v[:, 1] - y) < tol) & (ang < a_front) & (ang > a_stop))[0]
+        if len(sel) == 0:
+            rows.append(cand)
+            continue
+        # one vertex per angular bin, the one nearest the section's height
+        bins = np.linspace(a_front, a_stop, max_points + 1)
+        which = np.digitize(ang[sel], bins)
+        extra = []
+        for b in range(1, max_points + 1):
+            ids = sel[which == b]
+            if len(ids):
+                extra.append(ids[np.argmin(np.abs(v[ids, 1] - y))])
+        rows.append(np.concatenate([cand, np.asarray(extra, dtype=np.int64)]))
+    return rows
 
 
 class Labels(NamedTuple):
@@ -61,7 +113,7 @@ def _silhouette_point(cand: np.ndarray, nz: np.ndarray, pix: np.ndarray, centre:
 
 
 def landmark_labels(vertices: np.ndarray, pose: np.ndarray, template, normals: np.ndarray | None = None,
-                    threshold: float = 0.05) -> Labels:
+                    threshold: float = 0.05, candidates: list | None = None) -> Labels:
     """Labels of one posed mesh.
 
     Args:
@@ -70,6 +122,8 @@ def landmark_labels(vertices: np.ndarray, pose: np.ndarray, template, normals: n
         template: the Template (landmarks (68,), contour_candidates (17, K)).
         normals: (V, 3) unit vertex normals of ``vertices`` (computed if None).
         threshold: camera-frame normal z above which a contour landmark keeps its fixed vertex.
+        candidates: 17 candidate lines (back -> front) replacing ``template.contour_candidates``,
+            e.g. from :func:`extend_candidates`.
     Returns:
         :class:`Labels`.
     """
@@ -84,7 +138,7 @@ def landmark_labels(vertices: np.ndarray, pose: np.ndarray, template, normals: n
     lm = np.asarray(template.landmarks, dtype=np.int64)
     points = vertices[lm].copy()
     sil = np.zeros(17, dtype=bool)
-    cands = template.contour_candidates
+    cands = template.contour_candidates if candidates is None else candidates
     if cands is not None:
         if normals is None:
             normals = vertex_normals(vertices, np.asarray(template.faces))
@@ -95,7 +149,8 @@ def landmark_labels(vertices: np.ndarray, pose: np.ndarray, template, normals: n
             if nz_all[lm[j]] > threshold:
                 continue
             cand = np.asarray(cands[j], dtype=np.int64)
-            pix, _, _ = project_points(vertices[cand], pose)
+            cam = vertices[cand] @ R[:2].T  # same formula as project_points, R computed once
+            pix = np.stack([pose[4] + pose[0] * cam[:, 0], pose[5] - pose[0] * cam[:, 1]], axis=1)
             points[j] = _silhouette_point(cand, nz_all[cand], pix, centre, vertices)
             sil[j] = True
     pix, _, _ = project_points(points, pose)

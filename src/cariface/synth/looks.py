@@ -223,17 +223,21 @@ def paint_map(layout: PaintLayout, look: Look, rng: np.random.Generator) -> np.n
         ew = np.linalg.norm(eye[3] - eye[0])
         eh = max(0.5 * (np.linalg.norm(eye[1] - eye[5]) + np.linalg.norm(eye[2] - eye[4])), 0.25 * ew)
         grown = c + (eye - c) * np.array([1.08, 1.35])
-        ball = np.zeros((S, S), np.uint8)
-        _poly(ball, grown, 255)
-        layer = img.copy()
-        _poly(layer, grown, white)
         ic = c + gaze * ew * np.array([0.5, 0.5])
         r_iris = max(0.55 * eh, 0.22 * ew) * rng.uniform(0.9, 1.15)
-        _ellipse(layer, ic, (r_iris, r_iris), 0, tuple(float(x) for x in np.clip(iris_col, 0, 255)))
-        _ellipse(layer, ic, (0.45 * r_iris, 0.45 * r_iris), 0, (10, 10, 12))
-        _ellipse(layer, ic + np.array([-0.3, -0.3]) * r_iris, (0.18 * r_iris, 0.18 * r_iris), 0, (250, 250, 250))
-        m = (ball > 0)[..., None]
-        img = np.where(m, layer, img)
+        # work on the eye's box only
+        lo = np.floor(np.minimum(grown.min(0), ic - r_iris) - 2).astype(int).clip(0, S - 1)
+        hi = np.ceil(np.maximum(grown.max(0), ic + r_iris) + 3).astype(int).clip(1, S)
+        sub = img[lo[1]:hi[1], lo[0]:hi[0]]
+        o = lo.astype(np.float64)
+        ball = np.zeros(sub.shape[:2], np.uint8)
+        _poly(ball, grown - o, 255)
+        layer = sub.copy()
+        _poly(layer, grown - o, white)
+        _ellipse(layer, ic - o, (r_iris, r_iris), 0, tuple(float(x) for x in np.clip(iris_col, 0, 255)))
+        _ellipse(layer, ic - o, (0.45 * r_iris, 0.45 * r_iris), 0, (10, 10, 12))
+        _ellipse(layer, ic - o + np.array([-0.3, -0.3]) * r_iris, (0.18 * r_iris, 0.18 * r_iris), 0, (250, 250, 250))
+        sub[ball > 0] = layer[ball > 0]
         _line(img, grown[[0, 1, 2, 3]], (30, 20, 18), lid_w)
         _line(img, grown[[3, 4, 5, 0]], tuple(float(x) * 0.6 for x in skin), 0.4 * lid_w)
 
@@ -350,57 +354,58 @@ def background(rng: np.random.Generator, size: tuple[int, int], look: str) -> np
     return img
 
 
-def head_extras(img: np.ndarray, rng: np.random.Generator, pixels: np.ndarray, landmarks: np.ndarray,
+def _ellipsoid_points(centre, axes, n: int = 12) -> np.ndarray:
+    """(n*n, 3) points on an axis-aligned ellipsoid surface, template frame."""
+    th, ph = np.meshgrid(np.linspace(0, np.pi, n), np.linspace(0, 2 * np.pi, n, endpoint=False))
+    unit = np.stack([np.sin(th) * np.cos(ph), np.cos(th), np.sin(th) * np.sin(ph)], -1).reshape(-1, 3)
+    return np.asarray(centre) + unit * np.asarray(axes)
+
+
+def head_extras(img: np.ndarray, rng: np.random.Generator, vertices: np.ndarray, pose: np.ndarray,
                 look: Look, name: str) -> None:
-    """Paint, behind the face, a neck and shoulders and (with hair) a hair mass, in place.
+    """Paint, behind the face, a hair mass, shoulders and a neck, in place.
+
+    They are ellipsoids and a cylinder placed around the canonical mesh and
+    projected with the sample's pose, so they turn with the head.
 
     Args:
         img: (H, W, 3) uint8 background, modified in place.
-        pixels: (V, 2) projected mesh vertices, crop pixels.
-        landmarks: (68, 2) projected landmarks.
+        vertices: (V, 3) canonical mesh, template units.
+        pose: (6,) the sample's pose.
         look: the sample's look (colours).
         name: the look name (ink draws outlines only).
     """
-    H, W = img.shape[:2]
-    lo, hi = pixels.min(0), pixels.max(0)
-    fw, fh = hi - lo
+    from .render import project_points
+
+    W = img.shape[1]
+    lo, hi = vertices.min(0), vertices.max(0)
+    w, h, d = hi - lo
     ink = name == "ink"
     dark = (40, 40, 40)
-    # neck under the jaw, then shoulders
-    if rng.uniform() < 0.8:
-        jl, jr = landmarks[4], landmarks[12]
-        chin = landmarks[8]
-        nw = np.linalg.norm(jr - jl) * rng.uniform(0.6, 0.85)
-        mid = 0.5 * (jl + jr)
-        down = chin - mid
-        down = down / max(np.linalg.norm(down), 1e-6)
-        side = np.array([-down[1], down[0]])
-        top = mid
-        bot = chin + down * rng.uniform(0.3, 0.8) * fh
-        neck = np.array([top - side * nw / 2, top + side * nw / 2, bot + side * nw / 2, bot - side * nw / 2])
-        neck_col = tuple(float(x) * 0.75 for x in look.skin)
+    lw = max(1.0, 1.5 * W / 224)
+
+    def draw(points3, color):
+        pix, _, _ = project_points(points3, pose)
+        hull = cv2.convexHull(pix.astype(np.float32)).reshape(-1, 2).astype(np.float64)
+        if ink:
+            _line(img, hull, dark, lw, closed=True)
+        else:
+            _poly(img, hull, color)
+
+    zc = lo[2] + 0.3 * d
+    if look.has_hair and rng.uniform() < 0.8:
+        c = (0.0, hi[1] - rng.uniform(0.3, 0.45) * h, zc)
+        draw(_ellipsoid_points(c, (0.5 * w * rng.uniform(1.0, 1.15), 0.45 * h * rng.uniform(0.9, 1.1), 0.6 * d)),
+             tuple(float(x) for x in look.hair))
+    if rng.uniform() < 0.85:
         cloth = tuple(float(x) for x in rng.uniform(0, 255, 3))
-        sh_w = nw * rng.uniform(2.2, 3.5)
-        shoulders = np.array([bot - side * nw / 2, bot + side * nw / 2, bot + side * sh_w / 2 + down * 0.25 * fh,
-                              bot + side * sh_w / 2 + down * 3 * fh, bot - side * sh_w / 2 + down * 3 * fh,
-                              bot - side * sh_w / 2 + down * 0.25 * fh])
-        if ink:
-            _line(img, neck[[0, 3]], dark, 1.5 * W / 224)
-            _line(img, neck[[1, 2]], dark, 1.5 * W / 224)
-            _line(img, shoulders[[0, 5, 4]], dark, 1.5 * W / 224)
-            _line(img, shoulders[[1, 2, 3]], dark, 1.5 * W / 224)
-        else:
-            _poly(img, shoulders, cloth)
-            _poly(img, neck, neck_col)
-    # hair mass behind the head
-    if look.has_hair and rng.uniform() < 0.75:
-        c = np.array([0.5 * (lo[0] + hi[0]), lo[1] + rng.uniform(0.3, 0.45) * fh])
-        axes = (0.5 * fw * rng.uniform(1.0, 1.25), 0.5 * fh * rng.uniform(0.7, 1.0))
-        ang = np.degrees(np.arctan2(landmarks[16, 1] - landmarks[0, 1], landmarks[16, 0] - landmarks[0, 0]))
-        if ink:
-            _ellipse(img, c, axes, ang, dark, max(1, int(2 * W / 224)))
-        else:
-            _ellipse(img, c, axes, ang, tuple(float(x) for x in look.hair))
+        y_sh = lo[1] - rng.uniform(0.45, 0.7) * h
+        draw(_ellipsoid_points((0.0, y_sh - 0.3 * h, zc), (w * rng.uniform(1.0, 1.4), 0.4 * h, 0.45 * d)), cloth)
+        r = 0.5 * w * rng.uniform(0.45, 0.65)
+        ang = np.linspace(0, 2 * np.pi, 16, endpoint=False)
+        ring = np.stack([r * np.cos(ang), np.zeros_like(ang), 0.8 * r * np.sin(ang)], 1) + np.array([0.0, 0.0, zc])
+        neck = np.concatenate([ring + np.array([0.0, lo[1] + 0.3 * h, 0.0]), ring + np.array([0.0, y_sh, 0.0])])
+        draw(neck, tuple(float(x) * 0.72 for x in look.skin))
 
 
 # --------------------------------------------------------------- finishing

@@ -21,8 +21,9 @@ slower.) The DR is then exaggerated:
 
 and decoded in batches with one sparse solve (:meth:`DeformationModel.decode`).
 A decoded mesh with a flipped triangle (its normal against the template's) or
-a non-finite vertex is redrawn with the same random numbers at 0.6x strength.
-Each vertex's rotation angle and log-stretch eigenvalues are soft-capped
+a non-finite vertex is redrawn with the same random numbers at 0.6x strength
+(at most four times, then the plain model face is used).
+Each vertex's rotation angle and log-stretch (Frobenius norm) are soft-capped
 (tanh) before decoding: without the cap a gain of 1.5 already crumples most
 meshes, since a few vertices (lips, rim) carry large basis DRs.
 """
@@ -67,11 +68,14 @@ class Exaggeration:
     bump_stretch: std of a bump's log-stretch entries; bump_rotation: std of its rotation (radians).
     bump_width: (lo, hi) range of the bump width, in inter-ocular distances.
     id_scale, exp_scale: std of the model's identity / expression coefficients.
+    focus: (lo, hi) inclusive range of the number of focus regions, the one or two
+        features a caricaturist plays up: their log-scale gets an extra
+        uniform(focus_scale) (with a random sign, mostly growing them).
     """
 
-    global_gain: tuple = (1.5, 2.5)
+    global_gain: tuple = (1.6, 2.8)
     region_gain: float = 0.8
-    region_scale: float = 0.3
+    region_scale: float = 0.4
     asymmetry: float = 0.25
     bumps: tuple = (2, 6)
     bump_stretch: float = 0.2
@@ -79,13 +83,15 @@ class Exaggeration:
     bump_width: tuple = (0.3, 0.8)
     id_scale: float = 1.0
     exp_scale: float = 1.0
+    focus: tuple = (1, 2)
+    focus_scale: tuple = (0.3, 0.8)
 
 
 DEFAULT_EXAGGERATION: dict[str, Exaggeration] = {
     "artist": Exaggeration(),
     "augmented": Exaggeration(
         global_gain=(1.0, 1.6), region_gain=0.3, region_scale=0.1, asymmetry=0.08,
-        bumps=(0, 2), bump_stretch=0.08, bump_rotation=0.04,
+        bumps=(0, 2), bump_stretch=0.08, bump_rotation=0.04, focus=(0, 1), focus_scale=(0.1, 0.3),
     ),
 }
 
@@ -138,6 +144,48 @@ class ShapeParams:
         }
 
 
+_SYM_IDX = ((0, 1, 2), (1, 3, 4), (2, 4, 5))  # full (i, j) -> sym layout [xx, xy, xz, yy, yz, zz]
+_UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+
+
+def _sym_mul(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Product of two commuting symmetric matrices (6, ...) x (6, ...) -> (6, ...)."""
+    return np.stack([sum(A[_SYM_IDX[i][k]] * B[_SYM_IDX[k][j]] for k in range(3)) for i, j in _UPPER])
+
+
+def _sym_expm(L: np.ndarray, order: int = 6) -> np.ndarray:
+    """exp of symmetric matrices (6, ...), Frobenius norm <= about 1; Taylor on L/2, squared.
+
+    Truncation error about 1e-6 for |L| <= 1 (every power of L commutes with L).
+    """
+    X = 0.5 * L
+    eye = np.zeros_like(X)
+    eye[[0, 3, 5]] = 1.0
+    S = eye + X / order
+    for k in range(order - 1, 0, -1):
+        S = eye + _sym_mul(X, S) / k
+    return _sym_mul(S, S)
+
+
+def _rotation(r: np.ndarray) -> np.ndarray:
+    """Rodrigues: axis-angle (3, ...) -> rotation matrices (9, ...), row-major."""
+    th = np.sqrt((r**2).sum(0))
+    k = r / np.maximum(th, 1e-12)
+    c, s = np.cos(th), np.sin(th)
+    C = 1.0 - c
+    x, y, z = k
+    return np.stack([
+        c + C * x * x, C * x * y - s * z, C * x * z + s * y,
+        C * y * x + s * z, c + C * y * y, C * y * z - s * x,
+        C * z * x - s * y, C * z * y + s * x, c + C * z * z,
+    ])
+
+
+def _mat_mul_sym(R: np.ndarray, S: np.ndarray) -> np.ndarray:
+    """R (9, ...) row-major times symmetric S (6, ...) -> (9, ...)."""
+    return np.stack([sum(R[3 * i + k] * S[_SYM_IDX[k][j]] for k in range(3)) for i in range(3) for j in range(3)])
+
+
 def _sym_exp_log(S: torch.Tensor) -> torch.Tensor:
     """Matrix log of symmetric positive definite (..., 3, 3) matrices (eigenvalues clamped)."""
     lam, Q = torch.linalg.eigh(0.5 * (S + S.transpose(-1, -2)))
@@ -153,7 +201,7 @@ class ShapeSampler:
         deformation: a DeformationModel of the same template (built if None).
         encode: "basis" (combine per-basis DRs, fast) or "exact" (encode every sampled mesh).
         max_rotation: soft cap (radians) of each vertex's DR rotation angle (tanh).
-        max_log_stretch: soft cap of each eigenvalue of each vertex's log-stretch (tanh).
+        max_log_stretch: soft cap of the Frobenius norm of each vertex's log-stretch (tanh).
     """
 
     def __init__(self, face_model, exaggeration: dict | None = None, deformation: DeformationModel | None = None,
@@ -183,9 +231,14 @@ class ShapeSampler:
             [_REGION_STYLE[n if n in _REGION_STYLE else n.rsplit("_", 1)[0]][1] for n in REGION_NAMES]
         )
         self._verts = torch.as_tensor(np.asarray(self.template.vertices, dtype=np.float64))
+        self._verts_np = self._verts.numpy()
+        self._w_np = self._w.numpy()
+        self._side_np = self._side.numpy()
+        self._style_dir_np = self._style_dir.numpy()
         faces = np.asarray(self.template.faces, dtype=np.int64)
         self._faces = torch.as_tensor(faces)
         self._ref_normals = self._face_normals(self._verts[None])[0]
+        self._ref_normals_np = self._ref_normals.numpy()
         self._front = np.nonzero(self._vertex_normal_z() > 0.2)[0]
         self._basis_r = self._basis_L = None
         if encode == "basis":
@@ -206,8 +259,11 @@ class ShapeSampler:
         dr = torch.cat([self.dm.encode(meshes[i:i + 25]) for i in range(0, len(meshes), 25)])
         from cariface.geometry.deformation import sym_to_matrix
 
-        self._basis_r = dr[..., :3].contiguous()  # (K, V, 3)
-        self._basis_L = _sym_exp_log(sym_to_matrix(dr[..., 3:]))  # (K, V, 3, 3)
+        K, V = dr.shape[:2]
+        # (K, 3*V) and (K, 6*V), component-major, for one matmul per batch
+        self._basis_r = dr[..., :3].permute(0, 2, 1).reshape(K, 3 * V).numpy().copy()
+        L = matrix_to_sym(_sym_exp_log(sym_to_matrix(dr[..., 3:])))
+        self._basis_L = L.permute(0, 2, 1).reshape(K, 6 * V).numpy().copy()
 
     @staticmethod
     def _face_normals_of(verts: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
@@ -245,6 +301,13 @@ class ShapeSampler:
             region_gain[j] = region_gain[i] + ex.asymmetry * z_asym[j]
             region_scale[j] = region_scale[i] + ex.asymmetry * z_asym[i]
         tilt = ex.asymmetry * z_asym * self._is_central.numpy()
+        nf = int(rng.integers(ex.focus[0], ex.focus[1] + 1))
+        groups = list(_REGION_STYLE)
+        for g_name in rng.choice(groups, size=min(nf, len(groups)), replace=False):
+            extra = rng.uniform(*ex.focus_scale) * (1.0 if rng.uniform() < 0.8 else -0.7)
+            for k, n in enumerate(REGION_NAMES):
+                if n == g_name or n.rsplit("_", 1)[0] == g_name:
+                    region_scale[k] += extra
         nb = int(rng.integers(ex.bumps[0], ex.bumps[1] + 1))
         centre = self._front[rng.integers(0, len(self._front), nb)]
         width = rng.uniform(*ex.bump_width, nb) * self.iod
@@ -253,86 +316,115 @@ class ShapeSampler:
         rotation = rng.standard_normal((nb, 3)) * ex.bump_rotation
         return ShapeParams(id_coef, exp_coef, gain, region_gain, region_scale, tilt, centre, width, stretch, rotation)
 
+    def _log_dr(self, params: list[ShapeParams]) -> tuple[np.ndarray, np.ndarray]:
+        """Capped rotation (3, B, V) and log-stretch (6, B, V, sym layout) of a batch.
+
+        Component-wise (structure of arrays) numpy: far cheaper than batched
+        3x3 tensor ops for a few hundred thousand vertices.
+        """
+        B, V = len(params), self.template.num_vertices
+        coef = np.stack([np.concatenate([p.id_coef, p.exp_coef]) for p in params])  # (B, K)
+        strength = np.array([p.strength for p in params])
+        if self.encode_mode == "basis":
+            r0 = (coef @ self._basis_r).reshape(B, 3, V)
+            L0 = (coef @ self._basis_L).reshape(B, 6, V)
+        else:
+            from cariface.geometry.deformation import sym_to_matrix
+
+            meshes = torch.as_tensor(np.stack([self.fm.compose(p.id_coef, p.exp_coef) for p in params]))
+            dr0 = self.dm.encode(meshes)
+            r0 = dr0[..., :3].permute(0, 2, 1).numpy()
+            L0 = matrix_to_sym(_sym_exp_log(sym_to_matrix(dr0[..., 3:]))).permute(0, 2, 1).numpy()
+        rg = np.stack([p.region_gain for p in params])  # (B, R)
+        rs = np.stack([p.region_scale for p in params])
+        tilt = np.stack([p.tilt for p in params])
+        w, side = self._w_np, self._side_np  # (R, V), (V,)
+        gain = np.array([p.gain for p in params])
+        # sum_r c_r w_r (1 + tilt_r side) without forming (B, R, V)
+        g = 1.0 + rg @ w + side[None] * ((rg * tilt) @ w)
+        g = np.maximum(g, 0.25) * gain[:, None]
+        g = 1.0 + strength[:, None] * (g - 1.0)
+        r = g[:, None] * r0
+        L = g[:, None] * L0
+        for k, comp in enumerate((0, 3, 5)):  # xx, yy, zz
+            c = rs * self._style_dir_np[None, :, k] * strength[:, None]
+            L[:, comp] += c @ w + side[None] * ((c * tilt) @ w)
+        for b, p in enumerate(params):
+            if len(p.bump_centre) == 0:
+                continue
+            cen = self._verts_np[p.bump_centre]  # (nb, 3)
+            d2 = ((self._verts_np[None] - cen[:, None]) ** 2).sum(-1)  # (nb, V)
+            wb = np.exp(-0.5 * d2 / p.bump_width[:, None] ** 2) * p.strength
+            L[b] += p.bump_stretch.T @ wb
+            r[b] += p.bump_rotation.T @ wb
+        r = r.transpose(1, 0, 2)  # (3, B, V)
+        L = L.transpose(1, 0, 2)  # (6, B, V)
+        # Soft caps: a few vertices (the rim, the lips) carry large basis DRs;
+        # scaled up they wrap past pi or collapse a stretch and crumple the mesh.
+        # The log-stretch cap acts on its Frobenius norm (bounds every eigenvalue).
+        n = np.sqrt((r**2).sum(0))
+        r = r * (self.max_rotation * np.tanh(n / self.max_rotation) / np.maximum(n, 1e-12))
+        nL = np.sqrt(L[0] ** 2 + L[3] ** 2 + L[5] ** 2 + 2 * (L[1] ** 2 + L[2] ** 2 + L[4] ** 2))
+        L = L * (self.max_log_stretch * np.tanh(nL / self.max_log_stretch) / np.maximum(nL, 1e-12))
+        return r, L
+
     def build_dr(self, params: list[ShapeParams]) -> torch.Tensor:
         """DRs of a batch of shapes.
 
         Args:
             params: B shape parameter sets.
         Returns:
-            (B, V, 9) float64 DR.
+            (B, V, 9) float64 DR (layout of :mod:`cariface.geometry`).
         """
-        B = len(params)
-        from cariface.geometry.deformation import sym_to_matrix
+        r, L = self._log_dr(params)
+        S = _sym_expm(L)
+        return torch.as_tensor(np.concatenate([r, S]).transpose(1, 2, 0).copy())
 
-        coef = torch.as_tensor(np.stack([np.concatenate([p.id_coef, p.exp_coef]) for p in params]))
-        strength = torch.tensor([p.strength for p in params], dtype=torch.float64)
-        if self.encode_mode == "basis":
-            r0 = torch.einsum("bk,kvi->bvi", coef, self._basis_r)
-            L0 = torch.einsum("bk,kvij->bvij", coef, self._basis_L)
-        else:
-            meshes = torch.as_tensor(np.stack([self.fm.compose(p.id_coef, p.exp_coef) for p in params]))
-            dr0 = self.dm.encode(meshes)
-            r0, L0 = dr0[..., :3], _sym_exp_log(sym_to_matrix(dr0[..., 3:]))
-        rg = torch.as_tensor(np.stack([p.region_gain for p in params]))  # (B, R)
-        rs = torch.as_tensor(np.stack([p.region_scale for p in params]))
-        tilt = torch.as_tensor(np.stack([p.tilt for p in params]))
-        w = self._w[None] * (1.0 + tilt[..., None] * self._side[None, None])  # (B, R, V)
-        gain = torch.tensor([p.gain for p in params], dtype=torch.float64)
-        g = (1.0 + torch.einsum("br,brv->bv", rg, w)).clamp_min(0.25) * gain[:, None]
-        g = 1.0 + strength[:, None] * (g - 1.0)
-        r = g[..., None] * r0
-        L = g[..., None, None] * L0
-        diag = torch.einsum("br,brv,rk->bvk", rs * strength[:, None], w, self._style_dir)
-        L = L + torch.diag_embed(diag)
-        for b, p in enumerate(params):
-            if len(p.bump_centre) == 0:
-                continue
-            c = self._verts[torch.as_tensor(p.bump_centre)]  # (nb, 3)
-            d2 = ((self._verts[None] - c[:, None]) ** 2).sum(-1)  # (nb, V)
-            wb = torch.exp(-0.5 * d2 / torch.as_tensor(p.bump_width)[:, None] ** 2) * p.strength
-            A = sym_to_matrix(torch.as_tensor(p.bump_stretch))  # (nb, 3, 3)
-            L[b] += torch.einsum("nv,nij->vij", wb, A)
-            r[b] += torch.einsum("nv,ni->vi", wb, torch.as_tensor(p.bump_rotation))
-        # Soft caps: a few vertices (the rim, the lips) carry large basis DRs;
-        # scaled up they wrap past pi or collapse a stretch and crumple the mesh.
-        n = r.norm(dim=-1, keepdim=True)
-        r = r / n.clamp_min(1e-12) * self.max_rotation * torch.tanh(n / self.max_rotation)
-        lam, Q = torch.linalg.eigh(L)
-        lam = self.max_log_stretch * torch.tanh(lam / self.max_log_stretch)
-        S = (Q * torch.exp(lam)[..., None, :]) @ Q.transpose(-1, -2)
-        return torch.cat([r, matrix_to_sym(S)], dim=-1)
+    def build_transforms(self, params: list[ShapeParams]) -> torch.Tensor:
+        """Local transforms T = exp(r) exp(L) of a batch, (B, V, 3, 3) float64."""
+        r, L = self._log_dr(params)
+        T = _mat_mul_sym(_rotation(r), _sym_expm(L))  # (9, B, V)
+        return torch.as_tensor(T.reshape(3, 3, *T.shape[1:]).transpose(2, 3, 0, 1).copy())
 
     def decode(self, params: list[ShapeParams], max_retries: int = 4) -> np.ndarray:
         """Decode a batch of shapes, redrawing degenerate ones at lower strength.
 
         Args:
             params: B shape parameter sets (their ``strength`` is updated in place).
-            max_retries: after this many halvings, the plain model face (strength 0) is used.
+            max_retries: after this many 0.6x reductions a still degenerate shape is
+                replaced by the plain model face (``strength`` 0).
         Returns:
             (B, V, 3) float64 vertices, centred, template units, canonical frame.
         """
-        out = self.dm.decode(self.build_dr(params))
-        todo = self._degenerate(out)
-        tries = 0
-        while todo.any():
-            tries += 1
-            ids = torch.nonzero(todo).flatten().tolist()
-            for i in ids:
-                params[i].strength = 0.0 if tries > max_retries else params[i].strength * 0.6
-            redo = self.dm.decode(self.build_dr([params[i] for i in ids]))
-            out[ids] = redo
-            todo = torch.zeros_like(todo)
-            todo[ids] = self._degenerate(redo)
-            if tries > max_retries:
+        out = self.dm.solve(self.build_transforms(params))
+        todo = torch.nonzero(self._degenerate(out)).flatten().tolist()
+        for _ in range(max_retries):
+            if not todo:
                 break
+            for i in todo:
+                params[i].strength *= 0.6
+            redo = self.dm.solve(self.build_transforms([params[i] for i in todo]))
+            out[todo] = redo
+            bad = self._degenerate(redo)
+            todo = [i for i, b in zip(todo, bad.tolist()) if b]
+        for i in todo:  # the model's own face: valid by construction
+            params[i].strength = 0.0
+            face = torch.as_tensor(self.fm.compose(params[i].id_coef, params[i].exp_coef))
+            out[i] = face - face.mean(dim=0, keepdim=True)
         return out.numpy()
 
     def _degenerate(self, verts: torch.Tensor) -> torch.Tensor:
         """(B, V, 3) -> (B,) bool: non-finite or any triangle flipped against the template."""
-        finite = torch.isfinite(verts).flatten(1).all(dim=1)
-        n = self._face_normals(torch.nan_to_num(verts))
-        flipped = ((n * self._ref_normals[None]).sum(-1) <= 0.0).any(dim=1)
-        return ~finite | flipped
+        v = torch.nan_to_num(verts).numpy()
+        f = self.template.faces
+        a, b, c = v[:, f[:, 0]], v[:, f[:, 1]], v[:, f[:, 2]]  # (B, F, 3)
+        u, w = b - a, c - a
+        n = self._ref_normals_np
+        dot = ((u[..., 1] * w[..., 2] - u[..., 2] * w[..., 1]) * n[:, 0]
+               + (u[..., 2] * w[..., 0] - u[..., 0] * w[..., 2]) * n[:, 1]
+               + (u[..., 0] * w[..., 1] - u[..., 1] * w[..., 0]) * n[:, 2])
+        bad = ~np.isfinite(verts.numpy()).reshape(len(v), -1).all(axis=1) | (dot <= 0.0).any(axis=1)
+        return torch.as_tensor(bad)
 
 
 def flipped_triangles(vertices: np.ndarray, template) -> int:

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import copy
 import math
+import os
+from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
@@ -18,7 +20,7 @@ import torch
 
 from cariface.geometry import camera
 
-from .labels import landmark_labels
+from .labels import extend_candidates, landmark_labels
 from .looks import LOOKS, PaintLayout, background, finish, head_extras, paint_map, sample_look, sample_shading
 from .render import RenderMesh, get_renderer, project_points
 from .shapes import DOMAINS, ShapeSampler, exaggeration_from_dict
@@ -26,6 +28,7 @@ from .shapes import DOMAINS, ShapeSampler, exaggeration_from_dict
 GENERATOR_VERSION = "synth-1"
 
 DEFAULT_SETTINGS: dict = {
+    "face_model": None,
     "image_size": 224,
     "test_fraction": 0.1,
     "artist_fraction": 0.75,
@@ -33,8 +36,9 @@ DEFAULT_SETTINGS: dict = {
     "batch_size": 64,
     "png_compression": 1,
     "encode": "basis",
-    "paint_size": 512,
+    "paint_size": 256,
     "contour_threshold": 0.05,
+    "contour_front": 0.15,
     "max_rotation": 1.0,
     "max_log_stretch": 1.0,
     "pose": {
@@ -164,22 +168,59 @@ def sample_pose(rng: np.random.Generator, vertices: np.ndarray, size: int, p: di
     return pose, np.array([yaw, pitch, roll])
 
 
+FACE_MODEL_KEYS = ("vertices", "faces", "landmarks", "contour_candidates", "id_basis", "id_std", "exp_basis", "exp_std")
+
+
+def load_face_model_file(path: str | os.PathLike):
+    """A FaceModel from an .npz file (for other face models and for tests).
+
+    The file holds ``vertices`` (V,3), ``faces`` (F,3), ``landmarks`` (68,),
+    ``contour_candidates`` (17,K), optionally ``mirror`` (V,), and ``id_basis`` (K1,V,3),
+    ``id_std`` (K1,), ``exp_basis`` (K2,V,3), ``exp_std`` (K2,) as in :class:`cariface.assets.FaceModel`.
+    """
+    from cariface.assets import FaceModel
+    from cariface.geometry.template import Template
+
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"face_model file {p} does not exist")
+    with np.load(p, allow_pickle=False) as z:
+        missing = [k for k in FACE_MODEL_KEYS if k not in z.files]
+        if missing:
+            raise ValueError(f"face_model file {p} lacks arrays {missing}; expected {FACE_MODEL_KEYS}")
+        a = {k: z[k] for k in z.files}
+    tpl = Template(
+        vertices=a["vertices"].astype(np.float64), faces=a["faces"].astype(np.int64),
+        landmarks=a["landmarks"].astype(np.int64), contour_candidates=a["contour_candidates"].astype(np.int64),
+        mirror=a["mirror"].astype(np.int64) if "mirror" in a else None, name=p.stem,
+    )
+    return FaceModel(tpl, a["id_basis"].astype(np.float64), a["id_std"].astype(np.float64),
+                     a["exp_basis"].astype(np.float64), a["exp_std"].astype(np.float64))
+
+
+def resolve_face_model(spec):
+    """The face model a ``face_model`` setting names: None -> the built-in model, a path -> that .npz."""
+    if spec is None or spec == "builtin":
+        from cariface.assets import load_face_model
+
+        return load_face_model()
+    return load_face_model_file(spec)
+
+
 class SynthWorld:
     """Makes samples: shapes (batched), poses, labels, renders.
 
     Args:
         settings: merged settings (see :func:`merge_settings`).
         seed: the dataset seed.
-        face_model: a FaceModel (default: :func:`cariface.assets.load_face_model`).
+        face_model: a FaceModel (default: the one ``settings["face_model"]`` names).
     """
 
     def __init__(self, settings: dict, seed: int, face_model=None):
         self.settings = settings
         self.seed = int(seed)
         if face_model is None:
-            from cariface.assets import load_face_model
-
-            face_model = load_face_model()
+            face_model = resolve_face_model(settings.get("face_model"))
         self.fm = face_model
         self.template = face_model.template
         self.shapes = ShapeSampler(
@@ -189,6 +230,8 @@ class SynthWorld:
         self.mesh = RenderMesh(self.template.vertices, self.template.faces)
         self.layout = PaintLayout(self.template, int(settings["paint_size"]))
         self.uv = self.mesh.extend(self.layout.uv.astype(np.float64))
+        front = settings["contour_front"]
+        self.candidates = None if front is None else extend_candidates(self.template, float(front))
 
     def make(self, indices: list[int]) -> list[Sample]:
         """Samples of the given indices (decoded together, so pass one chunk at a time)."""
@@ -205,7 +248,8 @@ class SynthWorld:
         pose, euler = sample_pose(rng_pose, verts, size, self.settings["pose"])
         ext = self.mesh.extend(verts)
         normals = self.mesh.vertex_normals(ext)
-        labels = landmark_labels(verts, pose, self.template, normals[: len(verts)], self.settings["contour_threshold"])
+        labels = landmark_labels(verts, pose, self.template, normals[: len(verts)],
+                                 self.settings["contour_threshold"], self.candidates)
         mix = self.settings["looks"][domain]
         names = sorted(mix)
         w = np.array([float(mix[n]) for n in names])
@@ -215,7 +259,7 @@ class SynthWorld:
         shading = sample_shading(rng_look, look_name)
         pix, depth, R = project_points(ext, pose)
         bg = background(rng_look, (size, size), look_name)
-        head_extras(bg, rng_look, pix[: len(verts)], labels.landmarks, look, look_name)
+        head_extras(bg, rng_look, verts, pose, look, look_name)
         color, aux = get_renderer().draw(self.mesh, pix, depth, normals @ R.T, self.uv, paint, shading, (size, size))
         image = finish(color, aux, bg, look, rng_look)
         meta = {

@@ -134,7 +134,7 @@ class ToyFaceData(L.LightningDataModule):
     """Toy data module following the batch contract of ``cariface.data``.
 
     Args:
-        template: a Template (default :func:`tiny_template`).
+        template: a Template; anything else (None, a spec string) means :func:`tiny_template`.
         num_train, num_val, num_test: split sizes.
         image_size: crop side in pixels.
         batch_size: loader batch size.
@@ -142,10 +142,11 @@ class ToyFaceData(L.LightningDataModule):
         deform: strength of the random smooth deformations.
     """
 
-    def __init__(self, template: Template | None = None, num_train: int = 8, num_val: int = 4, num_test: int = 4,
+    def __init__(self, template: Template | str | None = None, num_train: int = 8, num_val: int = 4, num_test: int = 4,
                  image_size: int = 64, batch_size: int = 4, max_angle: float = 0.3, deform: float = 0.3, seed: int = 0):
         super().__init__()
-        self.template = template if template is not None else tiny_template()
+        # a string spec (from a shared `template:` config key) still means the tiny template
+        self.template = template if isinstance(template, Template) else tiny_template()
         self.sizes = (num_train, num_val, num_test)
         self.image_size = image_size
         self.batch_size = batch_size

@@ -5,9 +5,19 @@ model_checkpoint:
   monitor: val/nme_iod
   mode: min
   save_top_k: 1
-  save_last: true
+  save_last: false         # last.ckpt comes from last_checkpoint below (Lightning's save_last only copies saved top-k files)
   auto_insert_metric_name: false
   every_n_train_steps: null
+  save_on_train_epoch_end: false   # save after validation (an int val_check_interval of 1 would otherwise read as "per epoch")
+last_checkpoint:           # <run dir>/checkpoints/last.ckpt every N optimiser steps: what resume=auto restarts from
+  _target_: lightning.pytorch.callbacks.ModelCheckpoint
+  dirpath: ${paths.output_dir}/checkpoints
+  filename: last
+  monitor: null
+  save_top_k: 1
+  every_n_train_steps: 100
+  save_on_train_epoch_end: false
+  enable_version_counter: false
 lambda_schedule:
   _target_: cariface.callbacks.lambda_schedule.LambdaSchedule
   lambda_ver: 1.0

@@ -4,6 +4,7 @@ default_root_dir: ${paths.output_dir}
 accelerator: auto
 devices: 1
 precision: 32-true
+fast_dev_run: false
 max_steps: 2000
 max_epochs: -1
 val_check_interval: 200
@@ -13,3 +14,4 @@ num_sanity_val_steps: 0
 gradient_clip_val: null
 deterministic: false
 enable_progress_bar: true
+enable_model_summary: true

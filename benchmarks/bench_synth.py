@@ -1,0 +1,119 @@
+"""Synthetic-world throughput: samples per second at 224 px, 1 and 2 workers, and per-stage costs.
+
+    python benchmarks/bench_synth.py [--num 256] [--size 224]
+
+Prints the rate of ``generate_dataset`` end to end (worker start-up included,
+and the steady rate without it), its ratio to the goal of 100 samples/s on 2
+cores, and an in-process breakdown of one chunk (shape decode, labels, paint,
+render, finish, PNG + npy writes).
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+GOAL = 100.0  # samples/s on 2 cores
+
+
+def stage_breakdown(size: int, n: int = 64) -> dict:
+    """Seconds per sample of each stage, one chunk of n samples in this process."""
+    from cariface.synth import dataset as ds
+    from cariface.synth import world as w
+    from cariface.synth.labels import landmark_labels
+    from cariface.synth.looks import background, finish, head_extras, paint_map, sample_look, sample_shading
+    from cariface.synth.render import get_renderer, project_points
+
+    settings = w.merge_settings({"image_size": size})
+    t0 = time.perf_counter()
+    world = w.SynthWorld(settings, 0)
+    setup = time.perf_counter() - t0
+    idx = list(range(n))
+    rngs = [w.sample_rngs(0, i) for i in idx]
+    params = [world.shapes.sample_params(r[0], w.assignment(i, 0, settings)[1]) for i, r in zip(idx, rngs)]
+    world.shapes.decode(params[:4])  # warm up
+    t = {}
+    t0 = time.perf_counter()
+    verts = world.shapes.decode(params)
+    t["shape decode (batched)"] = (time.perf_counter() - t0) / n
+    acc = dict.fromkeys(["pose + labels", "paint map", "background", "render", "finish"], 0.0)
+    get_renderer()
+    for v, r in zip(verts, rngs):
+        a = time.perf_counter()
+        pose, _ = w.sample_pose(r[1], v, size, settings["pose"])
+        ext = world.mesh.extend(v)
+        normals = world.mesh.vertex_normals(ext)
+        lab = landmark_labels(v, pose, world.template, normals[: len(v)], 0.05, world.candidates)
+        b = time.perf_counter()
+        look = sample_look(r[2], "painted")
+        paint = paint_map(world.layout, look, r[2])
+        c = time.perf_counter()
+        bg = background(r[2], (size, size), "painted")
+        head_extras(bg, r[2], v, pose, look, "painted")
+        d = time.perf_counter()
+        pix, depth, R = project_points(ext, pose)
+        col, aux = get_renderer().draw(world.mesh, pix, depth, normals @ R.T, world.uv, paint, sample_shading(r[2], "painted"), (size, size))
+        e = time.perf_counter()
+        finish(col, aux, bg, look, r[2])
+        f = time.perf_counter()
+        for k, dt in zip(acc, (b - a, c - b, d - c, e - d, f - e)):
+            acc[k] += dt / n
+    t.update(acc)
+    samples = world.make(idx[:16])
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp)
+        for sub in ds.SUBDIRS:
+            (out / sub).mkdir()
+        a = time.perf_counter()
+        for s in samples:
+            ds.write_sample(out, s, 1)
+        t["write (png level 1 + npy + json)"] = (time.perf_counter() - a) / len(samples)
+    t["_setup_s"] = setup
+    return t
+
+
+def end_to_end(num: int, size: int, workers: int) -> tuple[float, float]:
+    """(samples/s including start-up, samples/s after the first chunk)."""
+    from cariface.synth import generate_dataset
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "ds"
+        t0 = time.perf_counter()
+        generate_dataset(out, num, seed=0, progress=False, image_size=size, workers=workers)
+        total = time.perf_counter() - t0
+        stamps = sorted(p.stat().st_mtime for p in (out / "meta").iterdir())
+    k = min(64, num // 4)
+    steady = (len(stamps) - k) / max(stamps[-1] - stamps[k - 1], 1e-9)
+    return num / total, steady
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--num", type=int, default=256)
+    ap.add_argument("--size", type=int, default=224)
+    ap.add_argument("--skip-stages", action="store_true")
+    a = ap.parse_args()
+    warnings.filterwarnings("ignore")
+    if not a.skip_stages:
+        t = stage_breakdown(a.size)
+        print(f"setup of one world (face model, basis DRs, GL context): {t.pop('_setup_s'):.2f} s")
+        total = sum(t.values())
+        for k, v in t.items():
+            print(f"  {k:34s} {1e3 * v:7.2f} ms/sample")
+        print(f"  {'sum':34s} {1e3 * total:7.2f} ms/sample  -> {1 / total:.1f} samples/s/core")
+    rates = {}
+    for w in (1, 2):
+        r, s = end_to_end(a.num, a.size, w)
+        rates[w] = s
+        print(f"workers={w}: {r:6.1f} samples/s end to end ({a.num} samples, start-up included), "
+              f"{s:6.1f} samples/s steady")
+    print(f"2 workers vs 1: {rates[2] / rates[1]:.2f}x; vs goal {GOAL:.0f}/s on 2 cores: {rates[2] / GOAL:.2f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,52 @@
+# python -m cariface.synth out=DIR num_samples=N seed=S [key=value ...]
+# The synthetic caricature world (cariface.synth, docs/synthetic.md). Every key
+# below except out/num_samples/seed/progress is a generator setting; all of them
+# except `workers` key the dataset (same settings + seed -> identical labels).
+defaults:
+  - _self_
+  - override hydra/hydra_logging: disabled
+  - override hydra/job_logging: disabled
+
+out: null                  # required: dataset folder (release layout, resumable)
+num_samples: 8000          # the paper's 6K artist : 2K augmented proportions via artist_fraction
+seed: 0
+progress: true
+
+face_model: null           # null: the built-in model (cariface.assets); or an .npz path (synth.world.load_face_model_file)
+image_size: 224            # square images, pixels
+test_fraction: 0.1         # share of samples in the test lists (deterministic by index)
+artist_fraction: 0.75      # domain mix: "artist" (strong exaggeration, stylised) vs "augmented" (milder, photo-like)
+workers: 1                 # processes (each with its own GL context); does not change any sample
+batch_size: 64             # shapes decoded per sparse solve (fixed chunks of indices)
+png_compression: 1         # cv2 PNG level 0-9
+encode: basis              # basis: blend per-basis DRs (fast) | exact: encode every sampled face
+paint_size: 256            # side of the per-sample albedo map, pixels
+contour_threshold: 0.05    # camera-frame normal z above which a contour landmark keeps its fixed vertex
+contour_front: 0.15        # candidate lines continued to this fraction of the landmark's angle (null: template lines)
+max_rotation: 1.0          # soft cap of per-vertex DR rotation, radians
+max_log_stretch: 1.0       # soft cap of the per-vertex log-stretch (Frobenius norm)
+
+pose:                      # degrees; truncated normals
+  yaw_std: 30.0
+  max_yaw: 60.0
+  pitch_std: 10.0
+  max_pitch: 25.0
+  roll_std: 8.0
+  max_roll: 20.0
+  fill: [0.5, 0.9]         # face size / image side
+  jitter: 0.08             # centre offset, fraction of the side
+
+looks:                     # look weights per domain: painted | cel | ink | photo
+  artist: {painted: 0.45, cel: 0.3, ink: 0.25}
+  augmented: {photo: 0.85, painted: 0.15}
+
+exaggeration:              # overrides of cariface.synth.shapes.DEFAULT_EXAGGERATION per domain
+  artist: {}               # e.g. {global_gain: [1.6, 2.8], region_scale: 0.4, bumps: [2, 6]}
+  augmented: {}            # e.g. {global_gain: [1.0, 1.6], region_scale: 0.1}
+
+hydra:
+  run:
+    dir: .                 # write nothing of Hydra's own into the cwd
+  output_subdir: null
+  job:
+    chdir: false

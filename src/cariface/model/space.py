@@ -1,0 +1,44 @@
+"""The paper's nonlinear parametric model: reference set, Eq. 5 weight fitting, DR PCA.
+
+One import point for the three parts, each in its own module:
+
+* :mod:`cariface.model.reference_set`: the template plus n deformed meshes as DRs
+  (``builtin_reference_set``, ``reference_set_from_meshes``), cached by content.
+* :mod:`cariface.model.fitting`: Levenberg-Marquardt on Eq. 5 (``fit_meshes``,
+  ``fit_combination``), batched, float64, closed-form normal equations.
+* :mod:`cariface.model.pca`: ``DRPCA`` and ``load_or_build_pca`` (decoder
+  initialisation, 500 components) and ``drpca_baseline`` (210 components).
+
+See docs/parametric_model.md.
+"""
+
+from .fitting import CombinationBasis, FitResult, RingData, WeightFit, combination_dr, fit_combination, fit_meshes
+from .pca import DRPCA, dataset_vertex_files, drpca_baseline, load_or_build_pca
+from .reference_set import (
+    ReferenceSet,
+    builtin_reference_meshes,
+    builtin_reference_set,
+    encode_meshes,
+    load_vertices,
+    reference_set_from_meshes,
+)
+
+__all__ = [
+    "DRPCA",
+    "CombinationBasis",
+    "FitResult",
+    "ReferenceSet",
+    "RingData",
+    "WeightFit",
+    "builtin_reference_meshes",
+    "builtin_reference_set",
+    "combination_dr",
+    "dataset_vertex_files",
+    "drpca_baseline",
+    "encode_meshes",
+    "fit_combination",
+    "fit_meshes",
+    "load_or_build_pca",
+    "load_vertices",
+    "reference_set_from_meshes",
+]

@@ -1,0 +1,313 @@
+"""Writing the synthetic world to disk in the CaricatureFace release layout.
+
+    DIR/dataset.json                      settings, counts, versions ("complete": true at the end)
+    DIR/train_images.txt train_landmarks.txt train_vertex.txt   (paths relative to DIR)
+    DIR/test_images.txt  test_landmarks.txt  test_vertex.txt
+    DIR/images/NNNNNN.png                 RGB
+    DIR/landmarks/NNNNNN.npy              (68, 2) float64 crop pixels
+    DIR/vertices/NNNNNN.npy               (3, V) float64 canonical frame, zero mean
+    DIR/meta/NNNNNN.json                  pose, yaw/pitch/roll, domain, look, split, ...
+    DIR/template/                         cariface.geometry.template.write_template_folder
+
+Resumable: every file of a sample is written atomically (temp file + os.replace)
+and the meta json goes last, as the sample's commit marker; a re-run skips
+samples whose meta exists. The list files are rewritten at the end (atomically)
+from the committed samples only.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import io
+import json
+import os
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .world import GENERATOR_VERSION, RUNTIME_KEYS, SynthWorld, assignment, merge_settings, resolve_face_model
+
+SUBDIRS = ("images", "landmarks", "vertices", "meta")
+LIST_FILES = {
+    "train": ("train_images.txt", "train_landmarks.txt", "train_vertex.txt"),
+    "test": ("test_images.txt", "test_landmarks.txt", "test_vertex.txt"),
+}
+CACHE_ENV = "CARIFACE_CACHE"
+
+
+def sample_name(index: int) -> str:
+    """File stem of sample ``index``: six digits (more when needed)."""
+    return f"{index:06d}"
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+
+
+def _npy_bytes(a: np.ndarray) -> bytes:
+    buf = io.BytesIO()
+    np.save(buf, a, allow_pickle=False)
+    return buf.getvalue()
+
+
+def write_sample(out: Path, sample, png_compression: int = 1) -> None:
+    """Write one sample's four files, the meta json last.
+
+    Args:
+        out: dataset folder (its subfolders exist).
+        sample: a :class:`cariface.synth.world.Sample`.
+        png_compression: 0-9, cv2's IMWRITE_PNG_COMPRESSION (low is fast).
+    """
+    name = sample_name(sample.index)
+    ok, png = cv2.imencode(".png", cv2.cvtColor(sample.image, cv2.COLOR_RGB2BGR),
+                           [cv2.IMWRITE_PNG_COMPRESSION, int(png_compression)])
+    if not ok:
+        raise RuntimeError(f"PNG encoding failed for sample {name}")
+    _atomic_write(out / "images" / f"{name}.png", png.tobytes())
+    _atomic_write(out / "landmarks" / f"{name}.npy", _npy_bytes(np.ascontiguousarray(sample.landmarks, dtype=np.float64)))
+    _atomic_write(out / "vertices" / f"{name}.npy", _npy_bytes(np.ascontiguousarray(sample.vertices.T, dtype=np.float64)))
+    _atomic_write(out / "meta" / f"{name}.json", json.dumps(sample.meta, indent=1).encode())
+
+
+def _settings_record(settings: dict) -> dict:
+    return {k: v for k, v in settings.items() if k not in RUNTIME_KEYS}
+
+
+# ------------------------------------------------------------ workers
+_WORLD: SynthWorld | None = None
+_OUT: Path | None = None
+
+
+def _init_worker(settings: dict, seed: int, out: str, face_model) -> None:
+    global _WORLD, _OUT
+    _WORLD = SynthWorld(settings, seed, face_model)
+    _OUT = Path(out)
+
+
+def _chunks(todo: list[int], batch: int) -> list[list[int]]:
+    """Pending indices grouped by their fixed chunk (index // batch), so the batched
+    shape decode sees the same batch whatever was already done."""
+    groups: dict[int, list[int]] = {}
+    for i in todo:
+        groups.setdefault(i // batch, []).append(i)
+    return [groups[k] for k in sorted(groups)]
+
+
+def _full_chunk(indices: list[int], batch: int, n: int) -> list[int]:
+    c = indices[0] // batch
+    return list(range(c * batch, min((c + 1) * batch, n)))
+
+
+def _run_chunk_in_process(world: SynthWorld, out: Path, indices: list[int], batch: int, n: int) -> int:
+    full = _full_chunk(indices, batch, n)
+    want = set(indices)
+    # decode the whole fixed chunk (same numbers as a fresh run), write the missing ones
+    samples = world.make(full) if len(full) != len(indices) else world.make(indices)
+    level = int(world.settings["png_compression"])
+    for s in samples:
+        if s.index in want:
+            write_sample(out, s, level)
+    return len(indices)
+
+
+def _work_chunk_full(args: tuple[list[int], int, int]) -> int:
+    indices, batch, n = args
+    assert _WORLD is not None and _OUT is not None
+    return _run_chunk_in_process(_WORLD, _OUT, indices, batch, n)
+
+
+def write_lists(out: Path, num_samples: int, seed: int, settings: dict) -> dict:
+    """(Re)write the six list files from the committed samples; returns the counts."""
+    lines: dict[str, list[list[str]]] = {k: [[], [], []] for k in LIST_FILES}
+    counts = {f"{sp}_{dom}": 0 for sp in LIST_FILES for dom in ("artist", "augmented")}
+    for i in range(num_samples):
+        name = sample_name(i)
+        if not (out / "meta" / f"{name}.json").is_file():
+            continue
+        split, domain = assignment(i, seed, settings)
+        lines[split][0].append(f"images/{name}.png")
+        lines[split][1].append(f"landmarks/{name}.npy")
+        lines[split][2].append(f"vertices/{name}.npy")
+        counts[f"{split}_{domain}"] += 1
+    for split, files in LIST_FILES.items():
+        for fname, ls in zip(files, lines[split]):
+            _atomic_write(out / fname, "".join(x + "\n" for x in ls).encode())
+    counts["train"] = len(lines["train"][0])
+    counts["test"] = len(lines["test"][0])
+    return counts
+
+
+def generate_dataset(out_dir: str | os.PathLike, num_samples: int, seed: int = 0, progress: bool = True,
+                     face_model=None, **settings) -> Path:
+    """Generate (or finish generating) a synthetic dataset in the release layout.
+
+    Args:
+        out_dir: the dataset folder (created).
+        num_samples: number of samples N (indices 0..N-1).
+        seed: dataset seed; sample i depends only on (seed, i, settings).
+        progress: show a tqdm progress bar.
+        face_model: a FaceModel object, or the ``face_model`` setting: None for the
+            built-in :func:`cariface.assets.load_face_model`, or an .npz path (see
+            :func:`cariface.synth.world.load_face_model_file`).
+        **settings: overrides of :data:`cariface.synth.world.DEFAULT_SETTINGS`
+            (image_size, test_fraction, artist_fraction, workers, batch_size, pose, looks, exaggeration, ...).
+    Returns:
+        The dataset folder.
+    Raises:
+        ValueError: bad settings, or ``out_dir`` holds a dataset made with other settings or seed.
+    """
+    if int(num_samples) < 1:
+        raise ValueError(f"num_samples must be >= 1, got {num_samples!r}")
+    num_samples = int(num_samples)
+    if isinstance(face_model, (str, os.PathLike)):  # the setting, given by name (the CLI does this)
+        settings["face_model"] = str(face_model)
+        face_model = None
+    settings = merge_settings(settings)
+    out = Path(out_dir)
+    for d in SUBDIRS:
+        (out / d).mkdir(parents=True, exist_ok=True)
+    record = {"generator": GENERATOR_VERSION, "seed": int(seed), "settings": _settings_record(settings)}
+    info_path = out / "dataset.json"
+    if info_path.is_file():
+        try:
+            old = json.loads(info_path.read_text())
+        except (OSError, ValueError) as e:
+            raise ValueError(f"{info_path} is unreadable ({e}); remove it or use another out dir") from e
+        mine = json.loads(json.dumps(record))
+        if any(old.get(k) != mine[k] for k in mine):
+            raise ValueError(
+                f"{out} holds a synthetic dataset made with other settings or seed "
+                f"(see {info_path}); use another out dir or the same settings"
+            )
+    if face_model is None:
+        face_model = resolve_face_model(settings["face_model"])
+    _atomic_write(info_path, json.dumps({**record, "num_samples": num_samples, "complete": False}, indent=1).encode())
+    from cariface.geometry.template import write_template_folder
+
+    write_template_folder(face_model.template, out / "template")
+
+    todo = [i for i in range(num_samples) if not (out / "meta" / f"{sample_name(i)}.json").is_file()]
+    batch = int(settings["batch_size"])
+    chunks = _chunks(todo, batch)
+    workers = min(int(settings["workers"]), max(1, len(chunks)))
+    t0 = time.perf_counter()
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=num_samples, initial=num_samples - len(todo), desc="synth", unit="sample")
+    try:
+        if todo and workers == 1:
+            world = SynthWorld(settings, seed, face_model)
+            for c in chunks:
+                done = _run_chunk_in_process(world, out, c, batch, num_samples)
+                if bar is not None:
+                    bar.update(done)
+        elif todo:
+            import multiprocessing as mp
+
+            ctx = mp.get_context("spawn")  # a fresh process per worker: its own GL context and torch state
+            with ctx.Pool(workers, initializer=_init_worker, initargs=(settings, seed, str(out), face_model)) as pool:
+                for done in pool.imap_unordered(_work_chunk_full, [(c, batch, num_samples) for c in chunks]):
+                    if bar is not None:
+                        bar.update(done)
+    finally:
+        if bar is not None:
+            bar.close()
+        counts = write_lists(out, num_samples, seed, settings)
+    complete = counts["train"] + counts["test"] == num_samples
+    info = {**record, "num_samples": num_samples, "complete": complete, "counts": counts,
+            "template": face_model.template.name, "num_vertices": int(face_model.template.num_vertices),
+            "seconds": round(time.perf_counter() - t0, 2)}
+    _atomic_write(info_path, json.dumps(info, indent=1).encode())
+    return out
+
+
+# ------------------------------------------------------------- cache
+def default_cache_root() -> Path:
+    """``$CARIFACE_CACHE/synth`` if set, else platformdirs' user cache dir ``cariface``/synth."""
+    env = os.environ.get(CACHE_ENV)
+    if env:
+        return Path(env).expanduser() / "synth"
+    import platformdirs
+
+    return Path(platformdirs.user_cache_dir("cariface")) / "synth"
+
+
+def _template_hash(template) -> str:
+    h = hashlib.sha256()
+    for a in (template.vertices, template.faces, template.landmarks, template.contour_candidates):
+        if a is not None:
+            h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()[:16]
+
+
+def dataset_key(settings: dict, face_model) -> str:
+    """Cache key of a settings dict (with num_samples and seed), the generator version and the template."""
+    s = dict(settings)
+    num = int(s.pop("num_samples", 2000))
+    seed = int(s.pop("seed", 0))
+    merged = _settings_record(merge_settings(s))
+    blob = json.dumps({"settings": merged, "num_samples": num, "seed": seed, "generator": GENERATOR_VERSION,
+                       "template": _template_hash(face_model.template)}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def ensure_dataset(settings: dict | None = None, cache_root: str | os.PathLike | None = None,
+                   progress: bool = True, face_model=None) -> Path:
+    """A generated dataset for ``settings``, made once per settings and reused.
+
+    Args:
+        settings: ``num_samples`` (default 2000), ``seed`` (default 0) and any generator
+            settings (see :func:`generate_dataset`).
+        cache_root: where datasets live (default :func:`default_cache_root`).
+        progress: tqdm bar while generating.
+        face_model: a FaceModel object or an .npz path (default: ``settings["face_model"]``,
+            None meaning the built-in model).
+    Returns:
+        The dataset folder ``cache_root/synth-<key>``; the key hashes the settings, the
+        generator version and the template. A file lock (fcntl) makes a second process
+        wait for the first instead of writing the same samples.
+    """
+    s = dict(settings or {})
+    if isinstance(face_model, (str, os.PathLike)):
+        s["face_model"] = str(face_model)
+        face_model = None
+    if face_model is None:
+        face_model = resolve_face_model(s.get("face_model"))
+    key = dataset_key(s, face_model)
+    root = Path(cache_root).expanduser() if cache_root is not None else default_cache_root()
+    root.mkdir(parents=True, exist_ok=True)
+    folder = root / f"synth-{key}"
+    if _is_complete(folder):
+        return folder
+    import fcntl
+
+    with open(root / f"synth-{key}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            if not _is_complete(folder):
+                num = int(s.pop("num_samples", 2000))
+                seed = int(s.pop("seed", 0))
+                generate_dataset(folder, num, seed, progress=progress, face_model=face_model, **s)
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+    return folder
+
+
+def _is_complete(folder: Path) -> bool:
+    try:
+        return bool(json.loads((folder / "dataset.json").read_text()).get("complete"))
+    except (OSError, ValueError):
+        return False

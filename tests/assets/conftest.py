@@ -1,0 +1,1 @@
+"""The assets tests use the session-wide ``face_model`` fixture of tests/conftest.py."""
