@@ -1,6 +1,6 @@
 """Seconds per mesh of the Eq. 5 weight fit (Levenberg-Marquardt), against the 1 s goal.
 
-    .venv/bin/python benchmarks/bench_fit.py [--targets 8] [--batch-size 4] [--threads 2]
+    .venv/bin/python benchmarks/bench_fit.py [--targets 8] [--batch-size 4] [--threads 2] [--repeats 3]
 
 Template and reference set: the built-in face model (about 6k vertices) with its
 n = 100 reference meshes (+-3 std along each identity / expression direction);
@@ -72,6 +72,7 @@ def main(argv=None) -> None:
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: leave the default)")
     ap.add_argument("--hessian-every", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--repeats", type=int, default=3, help="timed repeats of the LM loop (best and median shown)")
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -86,16 +87,19 @@ def main(argv=None) -> None:
     basis.hessian_at_zero()
     setup_s = time.perf_counter() - t0
     tg = torch.as_tensor(targets)
-    fit_combination(basis_dr, ring, tg[:1], max_iter=2, basis=basis)  # warm-up
-    t0, c0 = time.perf_counter(), time.process_time()
-    fits = [
-        fit_combination(basis_dr, ring, tg[k : k + args.batch_size], hessian_every=args.hessian_every, basis=basis)
-        for k in range(0, len(tg), args.batch_size)
-    ]
-    lm_s = (time.perf_counter() - t0) / len(tg)
-    lm_cpu = (time.process_time() - c0) / len(tg)
+    fit_combination(basis_dr, ring, tg[: args.batch_size], basis=basis)  # warm-up (allocator, threads)
+    walls, cpus = [], []
+    for _ in range(max(1, args.repeats)):
+        t0, c0 = time.perf_counter(), time.process_time()
+        fits = [
+            fit_combination(basis_dr, ring, tg[k : k + args.batch_size], hessian_every=args.hessian_every, basis=basis)
+            for k in range(0, len(tg), args.batch_size)
+        ]
+        walls.append((time.perf_counter() - t0) / len(tg))
+        cpus.append((time.process_time() - c0) / len(tg))
+    lm_s, lm_med, lm_cpu = min(walls), float(np.median(walls)), min(cpus)
     t0 = time.perf_counter()
-    res = fit_meshes(targets, ref, dm, batch_size=args.batch_size, hessian_every=args.hessian_every)
+    res = fit_meshes(targets, ref, dm, batch_size=args.batch_size, hessian_every=args.hessian_every, basis=basis)
     full_s = (time.perf_counter() - t0) / len(tg)
     iters = torch.cat([f.iterations for f in fits]).double()
     print(f"setup: {label}, n = {ref.num_meshes} reference meshes, {len(tg)} targets, "
@@ -105,10 +109,11 @@ def main(argv=None) -> None:
     print(f"energy after / before: median {float((res.energy / res.initial_energy).median()):.4f}")
     print(f"vertex RMSE: median {float(res.rmse.median()):.5f} template units, "
           f"{100 * float(res.rel_rmse.median()):.3f} % of the bbox diagonal")
-    print(f"seconds per mesh, LM only:           {lm_s:.3f}  (ratio to the {GOAL_S:.0f} s goal: {lm_s / GOAL_S:.2f})")
-    print(f"seconds per mesh, LM + vertex check: {full_s:.3f}  (ratio to the {GOAL_S:.0f} s goal: {full_s / GOAL_S:.2f})")
-    # On a shared machine wall time includes waiting for the cores; CPU time / threads is
-    # what the same run would take with its threads on idle cores.
+    print(f"seconds per mesh, LM only, best of {len(walls)}: {lm_s:.3f}  (ratio to the {GOAL_S:.0f} s goal: "
+          f"{lm_s / GOAL_S:.2f}); median {lm_med:.3f}")
+    print(f"seconds per mesh, LM + vertex check (fit_meshes, once): {full_s:.3f}  (ratio to the {GOAL_S:.0f} s goal: {full_s / GOAL_S:.2f})")
+    # On a shared machine wall time includes waiting for the cores; CPU time / threads is a
+    # rough idle-core estimate (contention inflates it too, far less than the wall time).
     nt = torch.get_num_threads()
     print(f"LM CPU seconds per mesh: {lm_cpu:.3f}; / {nt} threads = {lm_cpu / nt:.3f} "
           f"(ratio to the goal on idle cores: {lm_cpu / nt / GOAL_S:.2f}); load average {_load()}")

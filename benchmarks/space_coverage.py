@@ -1,6 +1,6 @@
 """How much of a synthetic caricature set the n-mesh deformation space covers, and its PCA spectrum.
 
-    .venv/bin/python benchmarks/space_coverage.py [--caricatures 50] [--pca-meshes 300] [--out docs/figures]
+    .venv/bin/python benchmarks/space_coverage.py [--caricatures 50] [--pca-meshes 1000] [--out docs/img]
 
 1. Reference set: the built-in face model's n = 100 meshes (each identity /
    expression direction at +-3 std), see ``cariface.model.reference_set``.
@@ -8,7 +8,8 @@
    (domain "artist": regional exaggeration, asymmetry, smooth bumps) and as many
    plain model faces (coefficients ~ N(0, 1)) for comparison.
 3. Eq. 5 fit of each target; vertex RMSE of the decoded combination, relative to
-   the target's bounding-box diagonal.
+   the target's bounding-box diagonal; the caricatures also against a reference set
+   of ``--reference-caricatures`` other caricatures.
 4. DR PCA (float64): of the fitted DRs of the caricatures (the paper's route) and of
    the encoded DRs of ``--pca-meshes`` caricatures; components reaching 95 % / 99 %.
 
@@ -39,9 +40,10 @@ def caricatures(fm, dm, num: int, seed: int, domain: str = "artist") -> np.ndarr
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--caricatures", type=int, default=50)
-    ap.add_argument("--pca-meshes", type=int, default=300)
+    ap.add_argument("--pca-meshes", type=int, default=1000)
+    ap.add_argument("--reference-caricatures", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", type=Path, default=Path("docs/figures"))
+    ap.add_argument("--out", type=Path, default=Path("docs/img"))
     args = ap.parse_args(argv)
 
     import matplotlib
@@ -53,7 +55,7 @@ def main(argv=None) -> None:
     from cariface.geometry import DeformationModel
     from cariface.model.fitting import fit_meshes
     from cariface.model.pca import DRPCA
-    from cariface.model.reference_set import builtin_reference_set, encode_meshes
+    from cariface.model.reference_set import builtin_reference_set, encode_meshes, reference_set_from_meshes
 
     fm = load_face_model()
     dm = DeformationModel(fm.template)
@@ -64,6 +66,10 @@ def main(argv=None) -> None:
     fit_c = fit_meshes(cari, ref, dm)
     fit_p = fit_meshes(plain, ref, dm)
     fit_s = (time.perf_counter() - t0) / (2 * args.caricatures)
+    # The same caricatures against a reference set of other caricatures (what the release's
+    # own training meshes would give): reference_set_from_meshes on --reference-caricatures.
+    ref_c = reference_set_from_meshes(caricatures(fm, dm, args.reference_caricatures, args.seed + 3), fm.template, dm=dm)
+    fit_cc = fit_meshes(cari, ref_c, dm)
     enc_c = dm.decode(dm.encode(torch.as_tensor(cari)))  # the DR round trip alone, for scale
     cc = torch.as_tensor(cari - cari.mean(1, keepdims=True))
     diag = (cc.amax(1) - cc.amin(1)).norm(dim=-1)
@@ -81,6 +87,7 @@ def main(argv=None) -> None:
         "num_vertices": fm.num_vertices,
         "reference_meshes": ref.num_meshes,
         "caricature_rel_rmse_pct_p50_p90_max": [100 * v for v in pct(fit_c.rel_rmse.numpy())],
+        "caricature_vs_caricature_reference_rel_rmse_pct_p50_p90_max": [100 * v for v in pct(fit_cc.rel_rmse.numpy())],
         "plain_face_rel_rmse_pct_p50_p90_max": [100 * v for v in pct(fit_p.rel_rmse.numpy())],
         "caricature_dr_round_trip_rel_rmse_pct_p50": 100 * float(rt_rel.median()),
         "caricature_energy_ratio_p50": float((fit_c.energy / fit_c.initial_energy).median()),
@@ -93,13 +100,15 @@ def main(argv=None) -> None:
     args.out.mkdir(parents=True, exist_ok=True)
 
     fig, ax = plt.subplots(figsize=(6, 3.5))
-    bins = np.linspace(0, 100 * max(float(fit_c.rel_rmse.max()), float(fit_p.rel_rmse.max())) * 1.05, 30)
-    ax.hist(100 * fit_p.rel_rmse.numpy(), bins=bins, alpha=0.6, label=f"plain model faces (N={args.caricatures})")
-    ax.hist(100 * fit_c.rel_rmse.numpy(), bins=bins, alpha=0.6, label=f"synthetic caricatures (N={args.caricatures})")
+    bins = np.linspace(0, 100 * max(float(fit_c.rel_rmse.max()), float(fit_p.rel_rmse.max())) * 1.05, 40)
+    ax.hist(100 * fit_p.rel_rmse.numpy(), bins=bins, alpha=0.6, label=f"plain model faces, built-in set (N={args.caricatures})")
+    ax.hist(100 * fit_c.rel_rmse.numpy(), bins=bins, alpha=0.6, label=f"caricatures, built-in set (N={args.caricatures})")
+    ax.hist(100 * fit_cc.rel_rmse.numpy(), bins=bins, alpha=0.6,
+            label=f"caricatures, set of {args.reference_caricatures} other caricatures")
     ax.axvline(100 * float(rt_rel.median()), color="k", ls="--", lw=1, label="DR round trip alone (median)")
     ax.set_xlabel("vertex RMSE of the fitted combination, % of bbox diagonal")
     ax.set_ylabel("meshes")
-    ax.set_title(f"Eq. 5 fit with n = {ref.num_meshes} reference meshes")
+    ax.set_title("Eq. 5 fit: vertex error of the fitted combination")
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(args.out / "space_coverage.png", dpi=120)

@@ -160,6 +160,8 @@ def test_use_augmented_false_drops_augmented_training_samples(tmp_path):
     dm_no.setup("fit")
     assert {r.domain for r in dm_all.train_set.records} == {"artist", "augmented"}
     assert {r.domain for r in dm_no.train_set.records} == {"artist"}
+    files = dm_no.train_vertex_files()
+    assert len(files) == len(dm_no.train_set) and all(f.is_file() for f in files)
     # validation and test do not change with the ablation
     assert [r.name for r in dm_all.val_set.records] == [r.name for r in dm_no.val_set.records]
     assert len(dm_no.test_set) == 2
@@ -222,7 +224,7 @@ def test_reference_testset_through_the_datamodule():
                                atol=1e-4)
 
 
-def test_synthetic_round_trip(tmp_path):
+def _toy_face_model():
     synth = pytest.importorskip("cariface.synth")
     if not hasattr(synth, "ensure_dataset"):
         pytest.skip("cariface.synth.ensure_dataset is not available yet")
@@ -230,37 +232,63 @@ def test_synthetic_round_trip(tmp_path):
         from tests.synth.conftest import toy_face_model
     except ImportError:
         pytest.skip("tests.synth.conftest.toy_face_model is not available")
-    fm = toy_face_model()
+    return toy_face_model()
+
+
+SYNTH = {"image_size": 96, "test_fraction": 0.25, "artist_fraction": 0.5, "batch_size": 12}
+
+
+def test_synthetic_folder_round_trip(tmp_path):
+    from cariface.synth import generate_dataset
+
+    fm = _toy_face_model()
     t = fm.template
-    npz = tmp_path / "toy_face.npz"
-    np.savez(npz, vertices=t.vertices, faces=t.faces, landmarks=t.landmarks, contour_candidates=t.contour_candidates,
-             mirror=t.mirror, id_basis=fm.id_basis, id_std=fm.id_std, exp_basis=fm.exp_basis, exp_std=fm.exp_std)
-    settings = {"num_samples": 12, "seed": 0, "face_model": str(npz), "image_size": 96, "test_fraction": 0.25,
-                "artist_fraction": 0.5, "batch_size": 12}
-    kw = dict(source="synthetic", synthetic=settings, cache_root=str(tmp_path / "cache"), template="dataset",
-              batch_size=3, image_size=64, val_fraction=0.0, flip_prob=0.5)
+    folder = generate_dataset(tmp_path / "syn", 12, 0, progress=False, face_model=fm, **SYNTH)
+    kw = dict(source="synthetic", root=str(folder), template="dataset", batch_size=3, image_size=64,
+              val_fraction=0.0, flip_prob=0.5)
     dm = CariDataModule(**kw)
-    dm.prepare_data()
     dm.setup("fit")
-    assert dm.root.parent == tmp_path / "cache"
     assert dm.num_vertices == t.num_vertices and dm.template.mirror is not None
     b = first_batch(dm, 0)
     assert b["image"].shape == (3, 3, 64, 64) and b["vertices"].shape == (3, t.num_vertices, 3)
     assert b["has_vertices"].all() and set(b["domain"]) <= {"artist", "augmented"}
-    n_train, n_test = len(dm.train_set), len(dm.test_set)
-    assert n_train + n_test == 12 and n_test >= 1
-    # the vertices come back as written: (3, V) files -> (V, 3), zero mean
+    n_test = len(dm.test_set)
+    assert len(dm.train_set) + n_test == 12 and n_test >= 1
+    # vertices come back as written ((3, V) files -> (V, 3)), or mirrored when the sample was flipped
     rec = dm.train_set.records[0]
     s = dm.train_set.load(0, seed=1)
     v = np.load(rec.vertex_path).T
-    if not np.allclose(s["vertices"].numpy(), v, atol=1e-5):  # the sample was flipped
+    if not np.allclose(s["vertices"].numpy(), v, atol=1e-5):
         np.testing.assert_allclose(s["vertices"].numpy(), v[t.mirror] * [-1, 1, 1], atol=1e-5)
+    # test samples map back exactly onto the generated landmarks
+    ts, tr = dm.test_set[0], dm.test_set.records[0]
+    back = uncrop_landmarks(ts["landmarks"].double()[None], ts["crop"].double()[None])[0].numpy()
+    np.testing.assert_allclose(back, tr.landmarks, atol=1e-3)
     # the paper's first ablation: no augmented samples in training, test split unchanged
     doms = {r.domain for r in dm.train_set.records}
     no_aug = CariDataModule(**{**kw, "use_augmented": False})
     no_aug.setup("fit")
     assert {r.domain for r in no_aug.train_set.records} == doms - {"augmented"}
     assert len(no_aug.test_set) == n_test
+
+
+def test_synthetic_source_calls_ensure_dataset(tmp_path):
+    fm = _toy_face_model()
+    t = fm.template
+    npz = tmp_path / "toy_face.npz"
+    np.savez(npz, vertices=t.vertices, faces=t.faces, landmarks=t.landmarks, contour_candidates=t.contour_candidates,
+             mirror=t.mirror, id_basis=fm.id_basis, id_std=fm.id_std, exp_basis=fm.exp_basis, exp_std=fm.exp_std)
+    settings = {"num_samples": 8, "seed": 0, "face_model": str(npz), **SYNTH}
+    dm = CariDataModule(source="synthetic", synthetic=settings, cache_root=str(tmp_path / "cache"),
+                        template="dataset", batch_size=2, image_size=64, val_fraction=0.0)
+    dm.prepare_data()
+    assert dm.root.parent == tmp_path / "cache"
+    dm.setup("fit")
+    assert len(dm.train_set) + len(dm.test_set) == 8
+    assert first_batch(dm, 0)["vertices"].shape == (2, t.num_vertices, 3)
+    # a second module with the same settings reuses the cached folder
+    again = CariDataModule(source="synthetic", synthetic=settings, cache_root=str(tmp_path / "cache"))
+    assert again.root == dm.root
 
 
 def test_lightning_trainer_runs_on_the_datamodule(tmp_path):
@@ -316,3 +344,23 @@ def test_bad_options_are_refused(tmp_path, kw, match):
 def test_release_without_root_is_refused():
     with pytest.raises(ValueError, match="root"):
         CariDataModule(source="release")
+
+
+def test_flip_refuses_a_template_whose_mirror_disagrees_with_its_landmarks(tmp_path):
+    from cariface.geometry.template import Template
+
+    root = write_release(tmp_path / "rel", num_vertices=V)
+    tpl = sym_template()
+    # 68 landmark ids on the 5 x 5 cap, mirror-consistent: k and FLIP[k] on mirrored vertices
+    ids = np.zeros(68, np.int64)
+    for k in range(68):
+        j = IBUG68_FLIP[k]
+        ids[k] = 0 if k < j else (4 if k > j else 2)  # vertex 0 <-> 4 are mirrors, 2 is on the midline
+    good = Template(tpl.vertices, tpl.faces, landmarks=ids, mirror=tpl.mirror, name="good")
+    make_dm(root, template=good).setup("fit")
+    wrong = ids.copy()
+    wrong[36], wrong[45] = 0, 0  # an eye corner and its partner on the same vertex
+    bad = Template(tpl.vertices, tpl.faces, landmarks=wrong, mirror=tpl.mirror, name="bad")
+    with pytest.raises(ValueError, match=r"landmarks \[.*36"):
+        make_dm(root, template=bad).setup("fit")
+    make_dm(root, template=bad, flip_prob=0.0).setup("fit")

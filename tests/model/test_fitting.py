@@ -9,6 +9,7 @@ import torch
 import trimesh
 
 from cariface.geometry import DeformationModel, Template
+from cariface.geometry.deformation import matrix_to_sym, sym_to_matrix
 from cariface.model.fitting import (
     CombinationBasis,
     RingData,
@@ -20,9 +21,7 @@ from cariface.model.fitting import (
     left_jacobian,
     ring_gram,
     skew,
-    sym_from_upper,
     target_statistics,
-    upper_from_sym,
 )
 from cariface.model.reference_set import reference_set_from_meshes
 from tests.conftest import cap_mesh
@@ -32,7 +31,7 @@ def random_basis(nv: int, n: int, gen: torch.Generator, rot: float = 0.4, stretc
     r = rot * torch.randn(n, nv, 3, dtype=torch.float64, generator=gen)
     s = stretch * torch.randn(n, nv, 3, 3, dtype=torch.float64, generator=gen)
     s = torch.eye(3, dtype=torch.float64) + 0.5 * (s + s.transpose(-1, -2))
-    return torch.cat((r, upper_from_sym(s)), -1)
+    return torch.cat((r, matrix_to_sym(s)), -1)
 
 
 def smooth_deformations(v: np.ndarray, n: int, seed: int, amp: float = 0.15) -> np.ndarray:
@@ -75,7 +74,7 @@ def test_normal_equations_match_autograd(sphere_ring):
         i, j = ring.edge_index
         phi = torch.einsum("l,lvk->vk", wv[:n], dr[..., :3])
         eye = torch.eye(3, dtype=torch.float64)
-        s = eye + torch.einsum("l,lvij->vij", wv[n:], sym_from_upper(dr[..., 3:]) - eye)
+        s = eye + torch.einsum("l,lvij->vij", wv[n:], sym_to_matrix(dr[..., 3:]) - eye)
         t = roma.rotvec_to_rotmat(phi) @ s
         res = (target[i] - target[j]) - (t[i] @ ring.template_edges[:, :, None])[..., 0]
         return (ring.edge_weight.sqrt()[:, None] * res).reshape(-1)
@@ -111,7 +110,7 @@ def test_random_combination_is_recovered(sphere_ring):
     w_r = torch.rand(3, n, dtype=torch.float64, generator=gen) * 1.5 - 0.5
     w_s = torch.rand(3, n, dtype=torch.float64, generator=gen) * 1.5 - 0.5
     d = combination_dr(dr, w_r, w_s)
-    t = roma.rotvec_to_rotmat(d[..., :3]) @ sym_from_upper(d[..., 3:])
+    t = roma.rotvec_to_rotmat(d[..., :3]) @ sym_to_matrix(d[..., 3:])
     edges = (t[:, ring.edge_index[0]] @ ring.template_edges[:, :, None])[..., 0]
     fit = fit_combination(dr, ring, None, target_edges=edges, rtol=1e-14, max_iter=40)
     torch.testing.assert_close(fit.w_R, w_r, rtol=0, atol=1e-7)

@@ -125,6 +125,13 @@ def test_fitted_source_and_drpca_baseline(cap, tmp_path):
     target = torch.as_tensor(meshes[:2] - meshes[:2].mean(1, keepdims=True))
     assert (full - target).norm() < (one - target).norm()
     assert fitted_dr.shape == (7, tpl.num_vertices, 9)
+    # Another n_components reuses the finished fits (same chunk file, untouched).
+    chunk = next(tmp_path.glob("fitted_*/chunk_00000.npz"))
+    mtime = chunk.stat().st_mtime_ns
+    again = load_or_build_pca(list(meshes), tpl, n_components=3, source="fitted", reference=ref, dm=dm,
+                              cache_dir=tmp_path)
+    assert again.n_components == 3 and chunk.stat().st_mtime_ns == mtime
+    np.testing.assert_allclose(np.abs(again.components), np.abs(pca.components[:3]), atol=1e-8)
 
 
 def test_bad_dataset_inputs(cap, tmp_path):

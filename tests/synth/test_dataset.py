@@ -14,7 +14,7 @@ import pytest
 from cariface.synth import LIST_FILES, assignment, ensure_dataset, generate_dataset, merge_settings
 from cariface.synth.shapes import flipped_triangles
 
-SMALL = {"image_size": 64, "batch_size": 4, "paint_size": 128}
+SMALL = {"image_size": 64, "batch_size": 4, "paint_size": 128, "basis_cache": False}
 
 
 def _lines(path: Path) -> list[str]:
@@ -140,7 +140,7 @@ def test_cli_writes_the_layout_and_nothing_in_cwd(tmp_path, toy_npz):
     cwd.mkdir()
     out = tmp_path / "cli"
     cmd = [sys.executable, "-m", "cariface.synth", f"out={out}", "num_samples=3", "seed=0", "image_size=64",
-           "batch_size=4", "paint_size=128", f"face_model={toy_npz}", "progress=false"]
+           "batch_size=4", "paint_size=128", f"face_model={toy_npz}", "progress=false", "basis_cache=false"]
     env = {**os.environ, "PYTHONWARNINGS": "ignore"}
     r = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=240, env=env)
     assert r.returncode == 0, r.stderr[-2000:]
@@ -148,3 +148,22 @@ def test_cli_writes_the_layout_and_nothing_in_cwd(tmp_path, toy_npz):
     n = len(_lines(out / "train_images.txt")) + len(_lines(out / "test_images.txt"))
     assert n == 3
     assert json.loads((out / "dataset.json").read_text())["settings"]["image_size"] == 64
+
+
+def test_config_file_matches_the_python_defaults():
+    from hydra import compose, initialize_config_module
+    from omegaconf import OmegaConf
+
+    with initialize_config_module(config_module="cariface.conf", version_base="1.3"):
+        cfg = compose(config_name="synth")
+    c = OmegaConf.to_container(cfg, resolve=True)
+    for k in ("out", "num_samples", "seed", "progress", "hydra"):
+        c.pop(k, None)
+    assert merge_settings(c) == merge_settings({})
+
+
+def test_ensure_dataset_with_a_named_face_model(tmp_path, toy_npz):
+    settings = {"num_samples": 2, "seed": 0, "face_model": str(toy_npz), **SMALL}
+    a = ensure_dataset(settings, cache_root=tmp_path, progress=False)
+    assert json.loads((a / "dataset.json").read_text())["settings"]["face_model"] == str(toy_npz)
+    assert ensure_dataset(settings, cache_root=tmp_path, progress=False) == a

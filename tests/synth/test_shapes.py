@@ -67,3 +67,12 @@ def test_bad_settings_raise(toy_model):
         exaggeration_from_dict({"artist": {"gain": 2}})
     with pytest.raises(ValueError, match="encode"):
         ShapeSampler(toy_model, encode="magic")
+
+
+def test_basis_cache_gives_the_same_shapes(tmp_path, toy_model):
+    a = ShapeSampler(toy_model, basis_cache=tmp_path)
+    assert len(list(tmp_path.glob("basis-*.npz"))) == 1
+    b = ShapeSampler(toy_model, basis_cache=tmp_path)  # loads the file
+    p = [a.sample_params(np.random.default_rng(1), "artist")]
+    q = [b.sample_params(np.random.default_rng(1), "artist")]
+    np.testing.assert_array_equal(a.decode(p), b.decode(q))

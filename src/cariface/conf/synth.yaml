@@ -16,6 +16,7 @@ face_model: null           # null: the built-in model (cariface.assets); or an .
 image_size: 224            # square images, pixels
 test_fraction: 0.1         # share of samples in the test lists (deterministic by index)
 artist_fraction: 0.75      # domain mix: "artist" (strong exaggeration, stylised) vs "augmented" (milder, photo-like)
+basis_cache: true          # keep the encoded basis DRs under $CARIFACE_CACHE/synth (faster start-up); changes no sample
 workers: 1                 # processes (each with its own GL context); does not change any sample
 batch_size: 64             # shapes decoded per sparse solve (fixed chunks of indices)
 png_compression: 1         # cv2 PNG level 0-9
@@ -40,9 +41,33 @@ looks:                     # look weights per domain: painted | cel | ink | phot
   artist: {painted: 0.45, cel: 0.3, ink: 0.25}
   augmented: {photo: 0.85, painted: 0.15}
 
-exaggeration:              # overrides of cariface.synth.shapes.DEFAULT_EXAGGERATION per domain
-  artist: {}               # e.g. {global_gain: [1.6, 2.8], region_scale: 0.4, bumps: [2, 6]}
-  augmented: {}            # e.g. {global_gain: [1.0, 1.6], region_scale: 0.1}
+exaggeration:              # per domain; python defaults in cariface.synth.shapes.DEFAULT_EXAGGERATION (docs/synthetic.md)
+  artist:
+    global_gain: [1.6, 2.8]
+    region_gain: 0.8
+    region_scale: 0.45
+    asymmetry: 0.25
+    bumps: [2, 6]
+    bump_stretch: 0.2
+    bump_rotation: 0.12
+    bump_width: [0.3, 0.8]
+    id_scale: 1.0
+    exp_scale: 1.0
+    focus: [1, 2]
+    focus_scale: [0.4, 1.0]
+  augmented:
+    global_gain: [1.0, 1.6]
+    region_gain: 0.3
+    region_scale: 0.1
+    asymmetry: 0.08
+    bumps: [0, 2]
+    bump_stretch: 0.08
+    bump_rotation: 0.04
+    bump_width: [0.3, 0.8]
+    id_scale: 1.0
+    exp_scale: 1.0
+    focus: [0, 1]
+    focus_scale: [0.1, 0.3]
 
 hydra:
   run:

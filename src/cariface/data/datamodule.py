@@ -6,7 +6,10 @@ import logging
 from pathlib import Path
 
 import lightning as L
+import numpy as np
 from torch.utils.data import DataLoader
+
+from cariface.geometry.landmarks import IBUG68_FLIP
 
 from .dataset import CariDataset, SampleOptions
 from .formats import SampleRecord, check_vertex_file, hash_split, read_caricature_data, read_release
@@ -240,6 +243,16 @@ class CariDataModule(L.LightningDataModule):
     def _dataset(self, records, options) -> CariDataset:
         tpl = self.template
         mirror = None if tpl is None else getattr(tpl, "mirror", None)
+        lm_ids = None if tpl is None else getattr(tpl, "landmarks", None)
+        if options.flip_prob > 0 and mirror is not None and lm_ids is not None:
+            # A flipped mesh must carry landmark k on the mirror of landmark FLIP[k]'s
+            # vertex, or flipped samples would pair 2D and 3D labels inconsistently.
+            bad = np.nonzero(mirror[lm_ids] != lm_ids[IBUG68_FLIP])[0]
+            if bad.size:
+                raise ValueError(
+                    f"template {tpl.name!r}: mirror map and landmark ids disagree for landmarks "
+                    f"{bad[:8].tolist()} (expected mirror[landmarks] == landmarks[IBUG68_FLIP]); set flip_prob: 0"
+                )
         return CariDataset(records, options, self.num_vertices, mirror)
 
     def setup(self, stage: str | None = None) -> None:
@@ -269,6 +282,14 @@ class CariDataModule(L.LightningDataModule):
             else:
                 test = []
             self.test_set = self._dataset(test, self.eval_options) if test else None
+
+    def train_vertex_files(self) -> list[Path]:
+        """Vertex files of the training split as the loaders use it (validation carved out,
+        ``use_augmented`` applied, bad samples skipped), e.g. for the DR PCA. Reads the split if needed.
+        """
+        if self.train_set is None:
+            self.setup("fit")
+        return [r.vertex_path for r in self.train_set.records if r.vertex_path is not None]
 
     def _has_test_split(self) -> bool:
         if self.source == "caricature_data":

@@ -116,6 +116,13 @@ class DeformationModel(torch.nn.Module):
         self._solvers: dict = {}
         self._rhs_mats: dict = {}
 
+    @property
+    def template_vertices(self) -> np.ndarray:
+        """(V, 3) float64 template positions q (read-only view)."""
+        v = self._verts.view()
+        v.flags.writeable = False
+        return v
+
     # ------------------------------------------------------------------ state
     def _state(self, device: torch.device) -> _DeviceState:
         key = str(device)

@@ -36,6 +36,12 @@ class ContentHash:
     def __init__(self, tag: str) -> None:
         self._h = hashlib.sha256(tag.encode())
 
+    def copy(self) -> ContentHash:
+        """An independent hash with the same state."""
+        out = ContentHash.__new__(ContentHash)
+        out._h = self._h.copy()
+        return out
+
     def array(self, a: np.ndarray) -> ContentHash:
         """Add an array's dtype, shape and bytes (C order)."""
         a = np.ascontiguousarray(a)
@@ -77,6 +83,7 @@ def atomic_save_npz(path: str | os.PathLike, **arrays) -> Path:
     try:
         with os.fdopen(fd, "wb") as f:
             np.savez(f, **arrays)
+        os.chmod(tmp, 0o644)  # mkstemp makes it owner-only; a dataset cache is read by others
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

@@ -8,9 +8,9 @@ basis and its bias the mean DR.
 PCA scaling choice: the weight columns are the principal components times the
 square root of their explained variance, so that a unit change of one of the
 500 activations moves the DR by one standard deviation along that component.
-The ReLU activations that feed this layer have roughly unit scale at
-initialisation, so the first predictions are plausible shapes rather than
-noise. When the PCA has fewer than 500 components, the remaining columns are
+To start from the mean shape, the layer feeding the basis is scaled down
+(``start_scale``, 0.01) with a zero bias, so the first activations are small and
+the first predictions sit near the mean DR; training then grows them. When the PCA has fewer than 500 components, the remaining columns are
 small random values (std ``pad_std`` times the smallest used scale) so that they
 can still learn.
 
@@ -79,6 +79,7 @@ class ShapeDecoder(nn.Module):
         explained_variance: np.ndarray | torch.Tensor,
         pad_std: float = 0.01,
         seed: int = 0,
+        start_scale: float = 0.01,
     ) -> None:
         """Set the last layer to the (scaled) PCA basis.
 
@@ -88,6 +89,8 @@ class ShapeDecoder(nn.Module):
             explained_variance: (k,) variance of each component.
             pad_std: std of the random columns used when k < basis_size,
                 relative to the smallest used component scale.
+            start_scale: factor on the weights of the layer feeding the basis
+                (its bias is zeroed), so that the first outputs sit near the mean DR.
         """
         mean = torch.as_tensor(np.asarray(mean), dtype=torch.float64).reshape(-1)
         comp = torch.as_tensor(np.asarray(components), dtype=torch.float64)
@@ -112,6 +115,12 @@ class ShapeDecoder(nn.Module):
             weight[:, k:] = pad * (pad_std * small / np.sqrt(n))
         self.last.weight.copy_(weight.to(self.last.weight.dtype))
         self.last.bias.copy_(mean.to(self.last.bias.dtype))
+        # Start at the mean shape: with default init the 500 ReLU activations are
+        # all positive and of unit size, which would add ~sqrt(k) standard
+        # deviations of a fixed direction to every first prediction.
+        prev = self.body[-2]
+        prev.weight.mul_(start_scale)
+        prev.bias.zero_()
 
     def forward(self, code: torch.Tensor) -> torch.Tensor:
         if code.dim() != 2 or code.shape[1] != self.body[0].in_features:

@@ -39,6 +39,8 @@ import numpy as np
 import roma
 import torch
 
+from cariface.geometry.deformation import matrix_to_sym, sym_to_matrix
+
 __all__ = [
     "RingData",
     "CombinationBasis",
@@ -51,12 +53,8 @@ __all__ = [
     "left_jacobian",
     "ring_gram",
     "skew",
-    "sym_from_upper",
     "target_statistics",
-    "upper_from_sym",
 ]
-
-_UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 
 
 def skew(v: torch.Tensor) -> torch.Tensor:
@@ -68,29 +66,11 @@ def skew(v: torch.Tensor) -> torch.Tensor:
     )
 
 
-def _axial2(m: torch.Tensor, dim: int = -2) -> torch.Tensor:
-    """``(M21 - M12, M02 - M20, M10 - M01)`` of 3x3 matrices held in dims ``(dim, dim+1)``.
-
-    For any ``g``: ``<skew(g), M> = g . _axial2(M)``.
-    """
-    if dim != -2:
-        raise NotImplementedError
+def _axial2(m: torch.Tensor) -> torch.Tensor:
+    """``(M21 - M12, M02 - M20, M10 - M01)`` of ``(..., 3, 3)`` matrices: ``<skew(g), M> = g . _axial2(M)``."""
     return torch.stack(
         (m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]), -1
     )
-
-
-def sym_from_upper(s: torch.Tensor) -> torch.Tensor:
-    """DR symmetric part ``[s_xx, s_xy, s_xz, s_yy, s_yz, s_zz]`` ``(..., 6)`` -> ``(..., 3, 3)``."""
-    a, b, c, d, e, f = s.unbind(-1)
-    return torch.stack(
-        (torch.stack((a, b, c), -1), torch.stack((b, d, e), -1), torch.stack((c, e, f), -1)), -2
-    )
-
-
-def upper_from_sym(m: torch.Tensor) -> torch.Tensor:
-    """``(..., 3, 3)`` symmetric -> ``(..., 6)`` upper triangle in DR order."""
-    return torch.stack([m[..., i, j] for i, j in _UPPER], -1)
 
 
 def left_jacobian(phi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -130,23 +110,11 @@ class RingData:
     @classmethod
     def from_model(cls, dm) -> RingData:
         """The one-ring edges, (clamped cotangent) weights and template edges of a ``DeformationModel``."""
-        edges = getattr(dm, "edges", None)
-        if edges is not None:
-            ei = torch.stack((torch.as_tensor(edges.src), torch.as_tensor(edges.dst))).long()
-            ew = edges.weight
-        else:
-            ei, ew = getattr(dm, "edge_index", None), getattr(dm, "edge_weight", None)
-            if ei is None or ew is None:
-                raise ValueError("deformation model exposes no one-ring edges (edges or edge_index/edge_weight)")
-            ei = torch.as_tensor(ei).long()
-        te = getattr(dm, "template_edges", None)
-        if te is None:
-            tv = getattr(dm, "template_vertices", None)
-            tv = getattr(dm, "_verts", None) if tv is None else tv
-            if tv is None:
-                raise ValueError("deformation model exposes no template vertices")
-            tv = torch.as_tensor(np.asarray(tv), dtype=torch.float64)
-            te = tv[ei[0]] - tv[ei[1]]
+        edges = dm.edges
+        ei = torch.stack((torch.as_tensor(edges.src), torch.as_tensor(edges.dst))).long()
+        ew = torch.as_tensor(edges.weight)
+        tv = torch.as_tensor(np.array(dm.template_vertices), dtype=torch.float64)
+        te = tv[ei[0]] - tv[ei[1]]
         return cls(ei.cpu(), torch.as_tensor(ew).double().cpu(), torch.as_tensor(te).double().cpu(), int(dm.num_vertices))
 
     @classmethod
@@ -212,7 +180,7 @@ class CombinationBasis:
         self.n, self.nv = n, nv
         self.r = dr_basis[..., :3].permute(1, 2, 0).contiguous()  # (V, 3, n)
         eye = torch.eye(3, dtype=torch.float64, device=dr_basis.device)
-        d = sym_from_upper(dr_basis[..., 3:]) - eye  # (n, V, 3, 3)
+        d = sym_to_matrix(dr_basis[..., 3:]) - eye  # (n, V, 3, 3)
         self.d = d.reshape(n, nv, 9).permute(1, 2, 0).contiguous()  # (V, 9, n)
         self.gram = gram
         dc = torch.einsum("lvac,vcb->vabl", d, gram).reshape(nv * 9, n)
@@ -260,7 +228,7 @@ def edge_energy(
     """
     phi = torch.einsum("bl,lvk->bvk", w_r, dr_basis[..., :3])
     eye = torch.eye(3, dtype=dr_basis.dtype, device=dr_basis.device)
-    s = eye + torch.einsum("bl,lvij->bvij", w_s, sym_from_upper(dr_basis[..., 3:]) - eye)
+    s = eye + torch.einsum("bl,lvij->bvij", w_s, sym_to_matrix(dr_basis[..., 3:]) - eye)
     t = roma.rotvec_to_rotmat(phi) @ s
     i, j = ring.edge_index
     res = (targets[:, i] - targets[:, j]) - (t[:, i] @ ring.template_edges[:, :, None])[..., 0]
@@ -481,6 +449,7 @@ def fit_meshes(
     max_iter: int = 10,
     rtol: float = 1e-3,
     hessian_every: int = 1,
+    basis: CombinationBasis | None = None,
 ) -> FitResult:
     """Fit Eq. 5 weights to target meshes and report how well the combination reproduces them.
 
@@ -492,26 +461,27 @@ def fit_meshes(
             required when ``reference`` is a bare array).
         batch_size: meshes solved together (memory is about ``batch_size * V * n * 100`` bytes).
         max_iter, rtol, hessian_every: see :func:`fit_combination`.
+        basis: a prepared :class:`CombinationBasis` of this reference set (built when None).
     Returns:
         FitResult (all float64 CPU tensors).
     """
     from .reference_set import ReferenceSet, load_vertices
 
     if isinstance(reference, ReferenceSet):
-        basis = reference.dr_tensor()
+        basis_dr = reference.dr_tensor()
         if dm is None:
             from cariface.geometry import DeformationModel
 
             dm = DeformationModel(reference.template)
     else:
-        basis = torch.as_tensor(np.asarray(reference) if not isinstance(reference, torch.Tensor) else reference)
-        basis = basis.double().cpu()
+        basis_dr = torch.as_tensor(np.asarray(reference) if not isinstance(reference, torch.Tensor) else reference)
+        basis_dr = basis_dr.double().cpu()
         if dm is None:
             raise ValueError("fit_meshes: pass dm (the template's DeformationModel) with a bare DR basis")
     nv = int(dm.num_vertices)
     if isinstance(targets, torch.Tensor):
         tg = targets.detach().double().cpu()
-    elif isinstance(targets, np.ndarray) and targets.ndim == 3:
+    elif isinstance(targets, np.ndarray) and targets.ndim in (2, 3):
         tg = torch.as_tensor(targets, dtype=torch.float64)
     else:
         tg = torch.as_tensor(np.stack([load_vertices(t, nv, f"targets[{k}]") for k, t in enumerate(targets)]))
@@ -520,13 +490,13 @@ def fit_meshes(
     if tg.ndim != 3 or tg.shape[1:] != (nv, 3):
         raise ValueError(f"targets must have shape (B, {nv}, 3), got {tuple(tg.shape)}")
     ring = RingData.from_model(dm)
-    prepared = CombinationBasis(basis, ring_gram(ring))
+    prepared = CombinationBasis(basis_dr, ring_gram(ring)) if basis is None else basis
     parts = []
     for k in range(0, tg.shape[0], max(1, int(batch_size))):
         chunk = tg[k : k + batch_size]
-        wf = fit_combination(basis, ring, chunk, max_iter=max_iter, rtol=rtol, hessian_every=hessian_every,
+        wf = fit_combination(basis_dr, ring, chunk, max_iter=max_iter, rtol=rtol, hessian_every=hessian_every,
                              basis=prepared)
-        dr = combination_dr(basis, wf.w_R, wf.w_S)
+        dr = combination_dr(basis_dr, wf.w_R, wf.w_S)
         verts = dm.decode(dr)
         ref = chunk - chunk.mean(1, keepdim=True)
         verts = verts - verts.mean(1, keepdim=True)

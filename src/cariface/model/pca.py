@@ -264,8 +264,9 @@ def dataset_vertex_files(dataset_dir: str | os.PathLike, split: str = "train") -
 
 def _fitted_drs(verts: np.ndarray, reference, dm, work_dir: Path, chunk: int = 32) -> np.ndarray:
     """Eq. 5 DRs of ``verts`` (N, V, 3), chunk by chunk; finished chunks are kept in ``work_dir``."""
-    from .fitting import fit_meshes
+    from .fitting import CombinationBasis, RingData, fit_meshes, ring_gram
 
+    basis = None
     out = np.empty((len(verts), verts.shape[1], 9))
     for k in range(0, len(verts), chunk):
         path = work_dir / f"chunk_{k // chunk:05d}.npz"
@@ -274,7 +275,9 @@ def _fitted_drs(verts: np.ndarray, reference, dm, work_dir: Path, chunk: int = 3
             if z["dr"].shape == (len(verts[k : k + chunk]), verts.shape[1], 9):
                 out[k : k + chunk] = z["dr"]
                 continue
-        res = fit_meshes(verts[k : k + chunk], reference, dm)
+        if basis is None:  # set up once, only when some chunk is left to fit
+            basis = CombinationBasis(reference.dr_tensor(), ring_gram(RingData.from_model(dm)))
+        res = fit_meshes(verts[k : k + chunk], reference, dm, basis=basis)
         out[k : k + chunk] = res.dr.numpy()
         atomic_save_npz(path, dr=out[k : k + chunk], rmse=res.rmse.numpy())
     return out
@@ -355,6 +358,11 @@ def load_or_build_pca(
         "reference": getattr(reference, "key", None) if source == "fitted" else None,
         "normal_weight": getattr(dm, "normal_weight", None),
     }
+    edges = getattr(dm, "edges", None)
+    if edges is not None:  # the cotangent clamp changes the weights, hence the DRs
+        h.array(np.asarray(edges.weight, dtype=np.float64))
+    # The fitted DRs do not depend on n_components: their resumable chunks get their own key.
+    fit_key = h.copy().settings({**settings, "n_components": None}).hexdigest()
     key = h.settings(settings).hexdigest()
     folder = Path(cache_dir) if cache_dir is not None else default_dir
     path = folder / f"pca_{key}.npz"
@@ -370,7 +378,7 @@ def load_or_build_pca(
 
         dr = encode_meshes(dm, verts)
     else:
-        dr = _fitted_drs(verts, reference, dm, folder / f"fitted_{key}")
+        dr = _fitted_drs(verts, reference, dm, folder / f"fitted_{fit_key}")
     pca = DRPCA(n_components).fit(dr)
     pca.meta = {**settings, "num_meshes": len(verts), "key": key}
     pca.save(path)

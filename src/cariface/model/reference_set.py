@@ -174,8 +174,11 @@ def reference_set_from_meshes(
         .array(np.asarray(template.faces, dtype=np.int64))
         .array(verts)
         .settings(_dm_settings(dm))
-        .hexdigest()
     )
+    edges = getattr(dm, "edges", None)
+    if edges is not None:  # the cotangent clamp changes the weights, hence the DRs
+        key = key.array(np.asarray(edges.weight, dtype=np.float64))
+    key = key.hexdigest()
     path = _cache_file(key, cache_dir)
     if cache and path.is_file():
         z = load_npz(path)

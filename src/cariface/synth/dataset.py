@@ -28,14 +28,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .world import GENERATOR_VERSION, RUNTIME_KEYS, SynthWorld, assignment, merge_settings, resolve_face_model
+from .world import (GENERATOR_VERSION, RUNTIME_KEYS, SynthWorld, assignment, default_cache_root, merge_settings,
+                    resolve_face_model)
 
 SUBDIRS = ("images", "landmarks", "vertices", "meta")
 LIST_FILES = {
     "train": ("train_images.txt", "train_landmarks.txt", "train_vertex.txt"),
     "test": ("test_images.txt", "test_landmarks.txt", "test_vertex.txt"),
 }
-CACHE_ENV = "CARIFACE_CACHE"
 
 
 def sample_name(index: int) -> str:
@@ -235,16 +235,6 @@ def generate_dataset(out_dir: str | os.PathLike, num_samples: int, seed: int = 0
 
 
 # ------------------------------------------------------------- cache
-def default_cache_root() -> Path:
-    """``$CARIFACE_CACHE/synth`` if set, else platformdirs' user cache dir ``cariface``/synth."""
-    env = os.environ.get(CACHE_ENV)
-    if env:
-        return Path(env).expanduser() / "synth"
-    import platformdirs
-
-    return Path(platformdirs.user_cache_dir("cariface")) / "synth"
-
-
 def _template_hash(template) -> str:
     h = hashlib.sha256()
     for a in (template.vertices, template.faces, template.landmarks, template.contour_candidates):
@@ -300,7 +290,10 @@ def ensure_dataset(settings: dict | None = None, cache_root: str | os.PathLike |
             if not _is_complete(folder):
                 num = int(s.pop("num_samples", 2000))
                 seed = int(s.pop("seed", 0))
-                generate_dataset(folder, num, seed, progress=progress, face_model=face_model, **s)
+                spec = s.pop("face_model", None)
+                # a named model is recorded by its name (generate_dataset reloads it); else pass the object
+                generate_dataset(folder, num, seed, progress=progress,
+                                 face_model=face_model if spec is None else spec, **s)
         finally:
             fcntl.flock(lock, fcntl.LOCK_UN)
     return folder

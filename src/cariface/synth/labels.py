@@ -113,7 +113,8 @@ def _silhouette_point(cand: np.ndarray, nz: np.ndarray, pix: np.ndarray, centre:
 
 
 def landmark_labels(vertices: np.ndarray, pose: np.ndarray, template, normals: np.ndarray | None = None,
-                    threshold: float = 0.05, candidates: list | None = None) -> Labels:
+                    threshold: float = 0.05, candidates: list | None = None,
+                    rotation: np.ndarray | None = None) -> Labels:
     """Labels of one posed mesh.
 
     Args:
@@ -122,6 +123,7 @@ def landmark_labels(vertices: np.ndarray, pose: np.ndarray, template, normals: n
         template: the Template (landmarks (68,), contour_candidates (17, K)).
         normals: (V, 3) unit vertex normals of ``vertices`` (computed if None).
         threshold: camera-frame normal z above which a contour landmark keeps its fixed vertex.
+        rotation: (3, 3) the pose's rotation if already known.
         candidates: 17 candidate lines (back -> front) replacing ``template.contour_candidates``,
             e.g. from :func:`extend_candidates`.
     Returns:
@@ -142,7 +144,7 @@ def landmark_labels(vertices: np.ndarray, pose: np.ndarray, template, normals: n
     if cands is not None:
         if normals is None:
             normals = vertex_normals(vertices, np.asarray(template.faces))
-        _, _, R = project_points(vertices[:1], pose)
+        _, _, R = project_points(vertices[:1], pose, rotation)
         nz_all = normals @ R[2]  # camera-frame z of every normal
         centre = pose[4:6]
         for j in range(17):
@@ -153,5 +155,5 @@ def landmark_labels(vertices: np.ndarray, pose: np.ndarray, template, normals: n
             pix = np.stack([pose[4] + pose[0] * cam[:, 0], pose[5] - pose[0] * cam[:, 1]], axis=1)
             points[j] = _silhouette_point(cand, nz_all[cand], pix, centre, vertices)
             sil[j] = True
-    pix, _, _ = project_points(points, pose)
+    pix, _, _ = project_points(points, pose, R if cands is not None else rotation)
     return Labels(pix, sil, points)

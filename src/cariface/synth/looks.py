@@ -202,8 +202,12 @@ def paint_map(layout: PaintLayout, look: Look, rng: np.random.Generator) -> np.n
     centre = inner.mean(0)
     grown = centre + (inner - centre) * 1.25
     _poly(img, grown, (60, 20, 25))
-    if rng.uniform() < 0.45:  # teeth along the upper inner lip
-        _line(img, lm[[60, 61, 62, 63, 64]] + np.array([0, 0.03 * iod]), (235, 230, 215), 0.08 * iod)
+    if rng.uniform() < 0.45:  # teeth along the upper inner lip, only inside the mouth opening
+        mouth = np.zeros((S, S), np.uint8)
+        _poly(mouth, grown, 255)
+        layer = img.copy()
+        _line(layer, lm[[60, 61, 62, 63, 64]] + np.array([0, 0.03 * iod]), (235, 230, 215), 0.08 * iod)
+        img[mouth > 0] = layer[mouth > 0]
     _line(img, lm[[60, 61, 62, 63, 64]], (50, 20, 20), 0.025 * iod)
     _line(img, lm[[48, 49, 50, 51, 52, 53, 54]], tuple(float(x) * 0.7 for x in np.clip(lip, 0, 255)), 0.02 * iod)
 
@@ -362,7 +366,7 @@ def _ellipsoid_points(centre, axes, n: int = 12) -> np.ndarray:
 
 
 def head_extras(img: np.ndarray, rng: np.random.Generator, vertices: np.ndarray, pose: np.ndarray,
-                look: Look, name: str) -> None:
+                look: Look, name: str, rotation: np.ndarray | None = None) -> None:
     """Paint, behind the face, a hair mass, shoulders and a neck, in place.
 
     They are ellipsoids and a cylinder placed around the canonical mesh and
@@ -374,6 +378,7 @@ def head_extras(img: np.ndarray, rng: np.random.Generator, vertices: np.ndarray,
         pose: (6,) the sample's pose.
         look: the sample's look (colours).
         name: the look name (ink draws outlines only).
+        rotation: (3, 3) the pose's rotation if already known.
     """
     from .render import project_points
 
@@ -385,7 +390,7 @@ def head_extras(img: np.ndarray, rng: np.random.Generator, vertices: np.ndarray,
     lw = max(1.0, 1.5 * W / 224)
 
     def draw(points3, color):
-        pix, _, _ = project_points(points3, pose)
+        pix, _, _ = project_points(points3, pose, rotation)
         hull = cv2.convexHull(pix.astype(np.float32)).reshape(-1, 2).astype(np.float64)
         if ink:
             _line(img, hull, dark, lw, closed=True)
@@ -427,7 +432,7 @@ def finish(color: np.ndarray, aux: np.ndarray, bg: np.ndarray, look: Look, rng: 
 
     Args:
         color: (H, W, 4) uint8 render (RGB + coverage).
-        aux: (H, W, 4) uint8 (depth, normal z, albedo luma, coverage).
+        aux: (H, W, 4) uint8 (depth, normal z, albedo luma, coverage); may be None for "photo".
         bg: (H, W, 3) uint8 background (with head extras).
         look: the sample's look.
         rng: the sample's look generator.
@@ -444,7 +449,9 @@ def finish(color: np.ndarray, aux: np.ndarray, bg: np.ndarray, look: Look, rng: 
         lum = rgb[..., 0] / 255.0
         lines = _edges(aux, mask, 60.0, 120.0)
         lines = cv2.dilate(lines, np.ones((2, 2), np.uint8)) if px > 1.5 else lines
-        dark_paint = np.clip((120.0 - aux[..., 2].astype(np.float32)) / 80.0, 0, 1)  # hair, brows, pupils
+        # paint much darker than the skin (hair, brows, pupils, lip line) is inked; skin itself never is
+        skin_luma = float(np.dot(look.skin, [0.299, 0.587, 0.114]))
+        dark_paint = np.clip((0.6 * skin_luma - aux[..., 2].astype(np.float32)) / (0.3 * skin_luma + 1.0), 0, 1)
         yy, xx = np.mgrid[0:H, 0:W]
         period = max(3.0, rng.uniform(3, 6) * px)
         a = rng.uniform(0.5, 1.1)
@@ -457,7 +464,10 @@ def finish(color: np.ndarray, aux: np.ndarray, bg: np.ndarray, look: Look, rng: 
         ink *= mask.astype(np.float32) / 255.0
         ink = np.maximum(ink, _edges(aux, mask, 1e9, 1e9))  # keep the silhouette
         ink_col = np.array([rng.uniform(0, 40), rng.uniform(0, 35), rng.uniform(0, 50)], np.float32)
+        # the face hides what the background has behind it (neck lines): clean paper under it
         paper = bg.astype(np.float32)
+        clean = np.median(paper.reshape(-1, 3), axis=0)
+        paper = paper * (1 - alpha) + clean * alpha
         out = paper * (1 - ink[..., None]) + ink_col * ink[..., None]
         if rng.uniform() < 0.5:
             out = cv2.GaussianBlur(out, (0, 0), 0.5)

@@ -203,17 +203,19 @@ class RenderMesh:
         return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)
 
 
-def project_points(points: np.ndarray, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def project_points(points: np.ndarray, pose: np.ndarray, rotation: np.ndarray | None = None
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Weak-perspective projection, numerically the same as ``camera.project``.
 
     Args:
         points: (N, 3) template-frame points, template units.
         pose: (6,) pose vector ``[s, r_x, r_y, r_z, t_x, t_y]``.
+        rotation: (3, 3) the pose's rotation if already known (saves recomputing it).
     Returns:
         pixels (N, 2) crop pixels, depth (N,) camera-frame z (towards the viewer),
         rotation (3, 3) template -> camera.
     """
-    R = camera.pose_rotation(torch.as_tensor(pose, dtype=torch.float64)).numpy()
+    R = rotation if rotation is not None else camera.pose_rotation(torch.as_tensor(pose, dtype=torch.float64)).numpy()
     cam = points @ R.T
     s, tx, ty = pose[0], pose[4], pose[5]
     pix = np.stack([tx + s * cam[:, 0], ty - s * cam[:, 1]], axis=1)
@@ -274,7 +276,8 @@ class Renderer:
         paint: np.ndarray,
         shading: Shading,
         size: tuple[int, int],
-    ) -> tuple[np.ndarray, np.ndarray]:
+        aux: bool = True,
+    ) -> tuple[np.ndarray, np.ndarray | None]:
         """Rasterise one mesh with depth test.
 
         Args:
@@ -286,6 +289,7 @@ class Renderer:
             paint: (Ht, Wt, 3) uint8 albedo map.
             shading: :class:`Shading`.
             size: (width, height) of the image in pixels.
+            aux: also read back the auxiliary buffer (else None is returned for it).
         Returns:
             color (H, W, 4) uint8 RGB + coverage alpha; aux (H, W, 4) uint8
             (depth, normal z, albedo luma, coverage), row 0 at the top.
@@ -325,8 +329,10 @@ class Renderer:
                 p[name].value = tuple(float(x) for x in getattr(shading, name))
         vao.render()
         color = np.frombuffer(fbo.read(components=4, attachment=0), np.uint8).reshape(height, width, 4)[::-1]
-        aux = np.frombuffer(fbo.read(components=4, attachment=1), np.uint8).reshape(height, width, 4)[::-1]
-        return np.ascontiguousarray(color), np.ascontiguousarray(aux)
+        if not aux:
+            return np.ascontiguousarray(color), None
+        extra = np.frombuffer(fbo.read(components=4, attachment=1), np.uint8).reshape(height, width, 4)[::-1]
+        return np.ascontiguousarray(color), np.ascontiguousarray(extra)
 
 
 _RENDERER: Renderer | None = None

@@ -75,7 +75,7 @@ class Exaggeration:
 
     global_gain: tuple = (1.6, 2.8)
     region_gain: float = 0.8
-    region_scale: float = 0.4
+    region_scale: float = 0.45
     asymmetry: float = 0.25
     bumps: tuple = (2, 6)
     bump_stretch: float = 0.2
@@ -84,7 +84,7 @@ class Exaggeration:
     id_scale: float = 1.0
     exp_scale: float = 1.0
     focus: tuple = (1, 2)
-    focus_scale: tuple = (0.3, 0.8)
+    focus_scale: tuple = (0.4, 1.0)
 
 
 DEFAULT_EXAGGERATION: dict[str, Exaggeration] = {
@@ -150,7 +150,16 @@ _UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 
 def _sym_mul(A: np.ndarray, B: np.ndarray) -> np.ndarray:
     """Product of two commuting symmetric matrices (6, ...) x (6, ...) -> (6, ...)."""
-    return np.stack([sum(A[_SYM_IDX[i][k]] * B[_SYM_IDX[k][j]] for k in range(3)) for i, j in _UPPER])
+    a0, a1, a2, a3, a4, a5 = A
+    b0, b1, b2, b3, b4, b5 = B
+    out = np.empty_like(A)
+    out[0] = a0 * b0 + a1 * b1 + a2 * b2
+    out[1] = a0 * b1 + a1 * b3 + a2 * b4
+    out[2] = a0 * b2 + a1 * b4 + a2 * b5
+    out[3] = a1 * b1 + a3 * b3 + a4 * b4
+    out[4] = a1 * b2 + a3 * b4 + a4 * b5
+    out[5] = a2 * b2 + a4 * b4 + a5 * b5
+    return out
 
 
 def _sym_expm(L: np.ndarray, order: int = 6) -> np.ndarray:
@@ -159,11 +168,12 @@ def _sym_expm(L: np.ndarray, order: int = 6) -> np.ndarray:
     Truncation error about 1e-6 for |L| <= 1 (every power of L commutes with L).
     """
     X = 0.5 * L
-    eye = np.zeros_like(X)
-    eye[[0, 3, 5]] = 1.0
-    S = eye + X / order
+    S = X / order
     for k in range(order - 1, 0, -1):
-        S = eye + _sym_mul(X, S) / k
+        S[[0, 3, 5]] += 1.0  # S <- I + X S / k, Horner
+        S = _sym_mul(X, S)
+        S /= k
+    S[[0, 3, 5]] += 1.0
     return _sym_mul(S, S)
 
 
@@ -183,7 +193,12 @@ def _rotation(r: np.ndarray) -> np.ndarray:
 
 def _mat_mul_sym(R: np.ndarray, S: np.ndarray) -> np.ndarray:
     """R (9, ...) row-major times symmetric S (6, ...) -> (9, ...)."""
-    return np.stack([sum(R[3 * i + k] * S[_SYM_IDX[k][j]] for k in range(3)) for i in range(3) for j in range(3)])
+    out = np.empty((9,) + R.shape[1:], dtype=R.dtype)
+    for i in range(3):
+        r0, r1, r2 = R[3 * i], R[3 * i + 1], R[3 * i + 2]
+        for j in range(3):
+            out[3 * i + j] = r0 * S[_SYM_IDX[0][j]] + r1 * S[_SYM_IDX[1][j]] + r2 * S[_SYM_IDX[2][j]]
+    return out
 
 
 def _sym_exp_log(S: torch.Tensor) -> torch.Tensor:
@@ -202,10 +217,13 @@ class ShapeSampler:
         encode: "basis" (combine per-basis DRs, fast) or "exact" (encode every sampled mesh).
         max_rotation: soft cap (radians) of each vertex's DR rotation angle (tanh).
         max_log_stretch: soft cap of the Frobenius norm of each vertex's log-stretch (tanh).
+        basis_cache: folder to keep the encoded basis DRs in (keyed by a hash of the
+            template and bases), or None to encode them every time.
     """
 
     def __init__(self, face_model, exaggeration: dict | None = None, deformation: DeformationModel | None = None,
-                 encode: str = "basis", max_rotation: float = 1.0, max_log_stretch: float = 1.0):
+                 encode: str = "basis", max_rotation: float = 1.0, max_log_stretch: float = 1.0,
+                 basis_cache=None):
         if encode not in ("basis", "exact"):
             raise ValueError(f"encode must be 'basis' or 'exact', got {encode!r}")
         self.fm = face_model
@@ -242,7 +260,7 @@ class ShapeSampler:
         self._front = np.nonzero(self._vertex_normal_z() > 0.2)[0]
         self._basis_r = self._basis_L = None
         if encode == "basis":
-            self._encode_basis()
+            self._load_or_encode_basis(basis_cache)
 
     # ------------------------------------------------------------ setup
     def _vertex_normal_z(self) -> np.ndarray:
@@ -251,6 +269,33 @@ class ShapeSampler:
         for k in range(3):
             np.add.at(n, self.template.faces[:, k], fn)
         return n[:, 2] / np.maximum(np.linalg.norm(n, axis=1), 1e-12)
+
+    def _load_or_encode_basis(self, cache) -> None:
+        if cache is None:
+            self._encode_basis()
+            return
+        import hashlib
+        import os
+        from pathlib import Path
+
+        h = hashlib.sha256(b"synth-basis-1")
+        for a in (self.template.vertices, self.template.faces, self.fm.id_basis, self.fm.id_std,
+                  self.fm.exp_basis, self.fm.exp_std):
+            h.update(np.ascontiguousarray(a).tobytes())
+        path = Path(cache) / f"basis-{h.hexdigest()[:16]}.npz"
+        if path.is_file():
+            try:
+                with np.load(path, allow_pickle=False) as z:
+                    self._basis_r, self._basis_L = z["r"], z["L"]
+                return
+            except (OSError, ValueError, KeyError):
+                pass  # unreadable: encode again and overwrite
+        self._encode_basis()
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        with open(tmp, "wb") as f:
+            np.savez(f, r=self._basis_r, L=self._basis_L)
+        os.replace(tmp, path)
 
     def _encode_basis(self) -> None:
         fm = self.fm

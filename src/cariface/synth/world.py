@@ -10,6 +10,7 @@ consecutive indices (the sparse solve is fastest batched).
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import os
 from pathlib import Path
@@ -29,6 +30,7 @@ GENERATOR_VERSION = "synth-1"
 
 DEFAULT_SETTINGS: dict = {
     "face_model": None,
+    "basis_cache": True,
     "image_size": 224,
     "test_fraction": 0.1,
     "artist_fraction": 0.75,
@@ -55,7 +57,18 @@ DEFAULT_SETTINGS: dict = {
     "exaggeration": {"artist": {}, "augmented": {}},
 }
 # settings that change no sample (excluded from the cache key)
-RUNTIME_KEYS = ("workers",)
+RUNTIME_KEYS = ("workers", "basis_cache")
+CACHE_ENV = "CARIFACE_CACHE"
+
+
+def default_cache_root() -> Path:
+    """``$CARIFACE_CACHE/synth`` if set, else platformdirs' user cache dir ``cariface``/synth."""
+    env = os.environ.get(CACHE_ENV)
+    if env:
+        return Path(env).expanduser() / "synth"
+    import platformdirs
+
+    return Path(platformdirs.user_cache_dir("cariface")) / "synth"
 
 
 def merge_settings(overrides: dict | None) -> dict:
@@ -79,6 +92,11 @@ def merge_settings(overrides: dict | None) -> dict:
                 dst[k] = list(v) if isinstance(v, tuple) else v
 
     rec(out, dict(overrides or {}), "")
+    # resolve the exaggeration to full per-domain fields, so equal settings compare (and hash) equal
+    out["exaggeration"] = {
+        dom: {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(ex).items()}
+        for dom, ex in exaggeration_from_dict(out["exaggeration"]).items()
+    }
     _validate(out)
     return out
 
@@ -147,8 +165,12 @@ def sample_pose(rng: np.random.Generator, vertices: np.ndarray, size: int, p: di
     Returns:
         pose (6,) float64, euler (3,) yaw, pitch, roll in degrees.
     """
-    def trunc(std, lim):
-        return float(np.clip(rng.normal(0.0, std), -lim, lim))
+    def trunc(std, lim):  # truncated normal by redrawing (clipping would pile up at the limit)
+        for _ in range(20):
+            x = rng.normal(0.0, std)
+            if abs(x) <= lim:
+                return float(x)
+        return float(rng.uniform(-lim, lim))
 
     yaw, pitch, roll = trunc(p["yaw_std"], p["max_yaw"]), trunc(p["pitch_std"], p["max_pitch"]), trunc(p["roll_std"], p["max_roll"])
     fill = rng.uniform(*p["fill"])
@@ -226,6 +248,7 @@ class SynthWorld:
         self.shapes = ShapeSampler(
             face_model, exaggeration_from_dict(settings["exaggeration"]), encode=settings["encode"],
             max_rotation=settings["max_rotation"], max_log_stretch=settings["max_log_stretch"],
+            basis_cache=default_cache_root() if settings["basis_cache"] else None,
         )
         self.mesh = RenderMesh(self.template.vertices, self.template.faces)
         self.layout = PaintLayout(self.template, int(settings["paint_size"]))
@@ -246,10 +269,11 @@ class SynthWorld:
         split, domain = assign
         size = int(self.settings["image_size"])
         pose, euler = sample_pose(rng_pose, verts, size, self.settings["pose"])
+        R = camera.pose_rotation(torch.as_tensor(pose)).numpy()
         ext = self.mesh.extend(verts)
         normals = self.mesh.vertex_normals(ext)
         labels = landmark_labels(verts, pose, self.template, normals[: len(verts)],
-                                 self.settings["contour_threshold"], self.candidates)
+                                 self.settings["contour_threshold"], self.candidates, R)
         mix = self.settings["looks"][domain]
         names = sorted(mix)
         w = np.array([float(mix[n]) for n in names])
@@ -257,10 +281,11 @@ class SynthWorld:
         look = sample_look(rng_look, look_name)
         paint = paint_map(self.layout, look, rng_look)
         shading = sample_shading(rng_look, look_name)
-        pix, depth, R = project_points(ext, pose)
+        pix, depth, _ = project_points(ext, pose, R)
         bg = background(rng_look, (size, size), look_name)
-        head_extras(bg, rng_look, verts, pose, look, look_name)
-        color, aux = get_renderer().draw(self.mesh, pix, depth, normals @ R.T, self.uv, paint, shading, (size, size))
+        head_extras(bg, rng_look, verts, pose, look, look_name, R)
+        color, aux = get_renderer().draw(self.mesh, pix, depth, normals @ R.T, self.uv, paint, shading, (size, size),
+                                         aux=look_name != "photo")
         image = finish(color, aux, bg, look, rng_look)
         meta = {
             "index": int(index),
