@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from cariface.assets import build
 from cariface.assets.build import build_face_model_arrays
 from cariface.geometry.landmarks import IBUG68_FLIP
 from cariface.geometry.template import Template, validate_mesh
@@ -101,7 +102,7 @@ def test_synthetic_landmarks_and_candidates(built):
     p = v[lm]
     assert (p[:8, 0] < 0).all() and (p[9:17, 0] > 0).all() and p[36, 0] < p[39, 0] < 0
     assert p[62, 1] > p[66, 1]  # inner lips on their own side of the mouth slit
-    assert cc.shape == (17, 10)
+    assert cc.shape == (17, build.NUM_CANDIDATES) and build.NUM_CANDIDATES >= 8
     for j in range(17):
         if j != 8:
             assert np.ptp(v[cc[j], 1]) < 1e-12 and abs(v[cc[j][0], 1] - v[lm[j], 1]) < 1e-12

@@ -306,10 +306,12 @@ def test_lightning_trainer_runs_on_the_datamodule(tmp_path):
             return torch.nn.functional.mse_loss(self(batch), batch["landmarks"] / 64)
 
         def validation_step(self, batch, _):
-            self.log("val/loss", torch.nn.functional.mse_loss(self(batch), batch["landmarks"] / 64))
+            self.log("val/loss", torch.nn.functional.mse_loss(self(batch), batch["landmarks"] / 64),
+                     batch_size=len(batch["name"]))
 
         def test_step(self, batch, _):
-            self.log("test/loss", torch.nn.functional.mse_loss(self(batch), batch["landmarks"] / 64))
+            self.log("test/loss", torch.nn.functional.mse_loss(self(batch), batch["landmarks"] / 64),
+                     batch_size=len(batch["name"]))
 
         def configure_optimizers(self):
             return torch.optim.SGD(self.parameters(), lr=0.01)

@@ -51,8 +51,8 @@ NOSE_SMOOTH_STEPS = 15  # Taubin smoothing (step pairs) of the nose underside (s
 NOSE_SMOOTH_RATE = 0.5
 NOSE_SMOOTH_PAD = 4_400.0  # BFM units added to the nose's half width (and 1.3x to its half height)
 TARGET_RMS = 0.5  # template units: RMS distance of the vertices from their centroid
-NUM_CANDIDATES = 10  # silhouette candidates per contour landmark
-CANDIDATE_FRONT = 0.7  # candidates run to this fraction of the landmark's |theta| (a bit inside it)
+NUM_CANDIDATES = 12  # silhouette candidates per contour landmark
+CANDIDATE_FRONT = 0.25  # candidates run to this fraction of the landmark's |theta|: at 60 deg yaw the far-side silhouette is well in front of the jaw line
 
 
 def _param(points: np.ndarray) -> np.ndarray:
