@@ -51,7 +51,7 @@ def main() -> None:
     if not args.no_data:
         from cariface.data import CariDataModule
 
-        dm = CariDataModule(source="synthetic", synthetic={"num_samples": 2 * B + 8, "seed": 0, "image_size": S},
+        dm = CariDataModule(source="synthetic", synthetic={"num_samples": B + 8, "seed": 0, "image_size": S},
                             template=tpl, batch_size=B, num_workers=0, image_size=S, val_fraction=0.0)
         dm.prepare_data()
         dm.setup("fit")

@@ -41,3 +41,15 @@ def test_pca_init_validates_shapes():
         dec.init_from_pca(np.zeros(80), np.zeros((2, 90)), np.ones(2))
     with pytest.raises(ValueError, match="NaN"):
         dec.init_from_pca(np.full(90, np.nan), np.zeros((2, 90)), np.ones(2))
+
+
+def test_pca_init_starts_near_the_mean_dr():
+    V, k = 10, 6
+    rng = np.random.default_rng(1)
+    comp = np.linalg.qr(rng.normal(size=(9 * V, k)))[0].T
+    mean = rng.normal(size=9 * V)
+    dec = ShapeDecoder(V, in_dim=5, hidden=(7, 6))
+    dec.init_from_pca(mean, comp, np.ones(k))
+    dr = dec(torch.randn(4, 5)).detach().double().numpy().reshape(4, -1)
+    # every coefficient along the (unit-std) components stays far below one std
+    assert np.abs((dr - mean) @ comp.T).max() < 0.2

@@ -47,7 +47,7 @@ def test_fast_dev_run(name, tmp_path):
     extra = [] if name == "smoke" else [
         # the paper's network (ResNet-34, PCA, 500-wide basis) on the smoke experiment's
         # cached 16-sample set at 64 px, batches of 2, so that one step stays short
-        "data.synthetic.num_samples=16", "data.synthetic.image_size=64", "data.image_size=64",
+        "data.synthetic.num_samples=16", "++data.synthetic.image_size=64", "data.image_size=64",
         "data.batch_size=2", "data.num_workers=0", "model.pca.max_meshes=16", "logger=none",
     ]
     cfg = compose_cfg([f"+experiment={name}", "trainer.fast_dev_run=true", "trainer.accelerator=cpu",

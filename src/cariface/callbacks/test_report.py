@@ -70,7 +70,8 @@ class TestReport(L.Callback):
         output_dir: folder to write into (the Hydra run dir); None: ``trainer.default_root_dir``.
         auc_threshold, failure_threshold: thresholds for AUC / failure rate
             (None: cariface.eval defaults; a number, list or per-key dict).
-        ced_threshold: x-axis end of the CED plot (inter-ocular NME).
+        ced_threshold: x-axis end of the CED plot (inter-ocular NME); None: 0.1, or
+            larger (in steps of 0.05) so that 90 % of the baseline's images fit.
         grid_images: at most this many images in ``test_grid.png`` (0 disables the grid).
         extra: additional flat metrics to store (e.g. the checkpoint path).
     """
@@ -78,11 +79,11 @@ class TestReport(L.Callback):
     __test__ = False  # not a pytest class
 
     def __init__(self, output_dir: str | None = None, auc_threshold=None, failure_threshold=None,
-                 ced_threshold: float = 0.1, grid_images: int = 16, extra: dict | None = None):
+                 ced_threshold: float | None = None, grid_images: int = 16, extra: dict | None = None):
         self.output_dir = output_dir
         self.auc_threshold = _plain(auc_threshold)
         self.failure_threshold = _plain(failure_threshold)
-        self.ced_threshold = float(ced_threshold)
+        self.ced_threshold = None if ced_threshold is None else float(ced_threshold)
         self.grid_images = int(grid_images)
         self.extra = dict(_plain(extra) or {})
         self.metrics: dict[str, float] = {}
@@ -106,8 +107,12 @@ class TestReport(L.Callback):
         try:  # figures are a bonus: a plotting failure must not lose the metrics
             from cariface.eval.plots import draw_landmarks_grid, plot_ced
 
+            t = self.ced_threshold
+            if t is None:
+                q = float(np.nanpercentile(np.concatenate([cols["nme_iod"], cols["baseline_nme_iod"]]), 90))
+                t = max(0.1, float(np.ceil(q / 0.05) * 0.05))
             plot_ced({"model": cols["nme_iod"], "mean shape (GT box)": cols["baseline_nme_iod"]},
-                     out / "ced.png", self.ced_threshold, key="nme_iod")
+                     out / "ced.png", t, key="nme_iod")
             if self.grid_images > 0 and "images" in outputs:
                 n = min(self.grid_images, len(outputs["images"]))
                 labels = [f"{100 * e:.1f}%" for e in cols["nme_iod"][:n]]

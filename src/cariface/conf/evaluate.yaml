@@ -19,7 +19,7 @@ model:                     # overrides applied to the checkpoint's hyper-paramet
 metrics:
   auc_threshold: null
   failure_threshold: null
-  ced_threshold: 0.1
+  ced_threshold: null      # CED x-axis end; null: 0.1 or wider to fit 90 % of the images
 
 data:
   template: ${template}

@@ -22,7 +22,7 @@ test: true                 # after training, test the best checkpoint (val/nme_i
 metrics:                   # thresholds for AUC / failure rate (null: cariface.eval defaults)
   auc_threshold: null
   failure_threshold: null
-  ced_threshold: 0.1
+  ced_threshold: null      # CED x-axis end; null: 0.1 or wider to fit 90 % of the images
 
 data:
   template: ${template}

@@ -1,7 +1,7 @@
 # @package _global_
 # The README's main job on a 2-core CPU machine in about 15 minutes, from nothing:
 # generates 2,000 synthetic caricatures at 128 px, trains a ResNet-18 version of the
-# network for 600 steps (batch 16), tests the best checkpoint and prints the test
+# network for 400 steps (batch 16), tests the best checkpoint and prints the test
 # figures beside the mean-shape baseline.  python -m cariface.train +experiment=demo
 # Choices (and the paper's values) in docs/training.md.
 defaults:
@@ -27,11 +27,11 @@ model:
     lr: 3.0e-4
 trainer:
   accelerator: cpu
-  max_steps: 600
-  val_check_interval: 150
+  max_steps: 400
+  val_check_interval: 100
   log_every_n_steps: 10
 callbacks:
   lambda_schedule:
-    switch_step: 300       # half-way, as the paper's 1K of 2K
+    switch_step: 200       # half-way, as the paper's 1K of 2K
   last_checkpoint:
     every_n_train_steps: 50
