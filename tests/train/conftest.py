@@ -42,15 +42,7 @@ def use_toy_data(cfg, image_size: int = 32, **kw):
     return cfg
 
 
-def synthetic_available() -> bool:
-    try:
-        import cariface.synth  # noqa: F401
-        from cariface.assets import load_face_model
-
-        load_face_model()
-    except Exception:  # noqa: BLE001 - no synth world or no built-in face model here
-        return False
-    return True
-
-
-needs_synth = pytest.mark.skipif(not synthetic_available(), reason="synthetic world / built-in face model unavailable")
+@pytest.fixture
+def needs_face_model(face_model):
+    """Tests on the synthetic world need the built-in face model (skips only when it cannot be had)."""
+    return face_model

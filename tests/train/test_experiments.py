@@ -2,7 +2,7 @@
 
 import pytest
 
-from .conftest import EXPERIMENTS, compose_cfg, needs_synth
+from .conftest import EXPERIMENTS, compose_cfg
 
 
 @pytest.mark.parametrize("name", EXPERIMENTS)
@@ -39,9 +39,8 @@ def test_evaluate_config_composes(tmp_path):
     assert cfg.model.silhouette_update is False and cfg.callbacks.test_report.auc_threshold == 0.08
 
 
-@needs_synth
 @pytest.mark.parametrize("name", ["smoke", "paper", "ablation_nosil"])
-def test_fast_dev_run(name, tmp_path):
+def test_fast_dev_run(name, tmp_path, needs_face_model):
     from cariface.train import train
 
     extra = [] if name == "smoke" else [
