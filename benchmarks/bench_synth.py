@@ -16,7 +16,6 @@ import time
 import warnings
 from pathlib import Path
 
-import numpy as np
 
 GOAL = 100.0  # samples/s on 2 cores
 

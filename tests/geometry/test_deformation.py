@@ -126,7 +126,6 @@ def test_axis_angles_stay_consistent_past_pi(cap_template, cap_dm):
 
 @pytest.mark.parametrize("angle", [0.0, 1e-7, 1e-3, np.pi - 1e-4, np.pi])
 def test_rotations_at_special_angles_have_finite_values_and_gradients(cap_dm, angle):
-    V = cap_dm.num_vertices
     axis = torch.tensor([0.3, -0.5, 0.8], dtype=torch.float64)
     dr = cap_dm.identity_dr(2, torch.float64)
     dr[..., :3] = angle * axis / axis.norm()

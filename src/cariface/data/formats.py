@@ -25,6 +25,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from cariface.utils.files import atomic_path
+
 NUM_LANDMARKS = 68
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 
@@ -458,20 +460,9 @@ def read_caricature_data(
 
 def _atomic_write(path: Path, write) -> Path:
     """Call ``write(tmp_path)`` on a temporary file next to ``path``, then move it into place."""
-    import os
-    import tempfile
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        write(Path(tmp))
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    with atomic_path(path) as tmp:
+        write(tmp)
+    return Path(path)
 
 
 def write_landmarks(path: str | Path, landmarks: np.ndarray) -> Path:

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -30,7 +29,7 @@ import numpy as np
 
 from cariface.eval.baselines import landmark_boxes
 from cariface.eval.metrics import NUM_LANDMARKS, to_numpy
-from cariface.eval.report import atomic_write_text
+from cariface.utils.files import atomic_path, atomic_write_text
 
 
 def _dlib():
@@ -168,15 +167,8 @@ class ERTBaseline:
     def save(self, path: str | os.PathLike) -> Path:
         """Write the predictor to ``path`` (dlib .dat) and its settings to ``path + '.json'``, atomically."""
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        os.close(fd)
-        try:
-            self.predictor.save(tmp)
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
+        with atomic_path(path) as tmp:
+            self.predictor.save(str(tmp))
         atomic_write_text(Path(f"{path}.json"), json.dumps({"pad": self.pad, "upsample": self.upsample}) + "\n")
         return path
 

@@ -26,7 +26,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from cariface.eval.metrics import NUM_LANDMARKS, auc, ced, failure_rate, to_numpy
-from cariface.eval.report import atomic_write_bytes
+from cariface.utils.files import atomic_write_bytes
 
 KEY_LABELS = {
     "nme_iod": "NME (inter-ocular)",

@@ -25,7 +25,6 @@ import json
 import math
 import os
 import re
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -34,6 +33,7 @@ import numpy as np
 import yaml
 
 from cariface.eval.metrics import to_numpy
+from cariface.utils.files import atomic_write_bytes, atomic_write_text  # noqa: F401 - part of this module's API
 
 TABLE_COLUMNS: tuple[tuple[str, str, float, int], ...] = (
     ("mean_px", "mean error (px)", 1.0, 2),
@@ -45,32 +45,6 @@ TABLE_COLUMNS: tuple[tuple[str, str, float, int], ...] = (
 
 OPTIONAL_COLUMNS: tuple[tuple[str, str, float, int], ...] = (("vertex_rmse", "vertex RMSE", 1.0, 4),)
 """Shown only when at least one job reports them."""
-
-
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
-    """Write ``data`` to ``path`` via a temporary file in the same folder and ``os.replace``.
-
-    Creates the parent folder. Returns the final path.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
-
-
-def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
-    """Text (UTF-8) version of :func:`atomic_write_bytes`."""
-    return atomic_write_bytes(path, text.encode("utf-8"))
 
 
 def _jsonable(value: Any, key: str) -> Any:

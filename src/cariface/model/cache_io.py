@@ -11,23 +11,17 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 
 import numpy as np
 
-CACHE_ENV = "CARIFACE_CACHE"
+from cariface.utils.files import atomic_save_npz, cache_root  # noqa: F401 - atomic_save_npz re-exported
 
 
 def user_cache_root() -> Path:
-    """The package cache folder: ``$CARIFACE_CACHE`` or platformdirs' ``user_cache_dir('cariface')``."""
-    env = os.environ.get(CACHE_ENV)
-    if env:
-        return Path(env).expanduser()
-    import platformdirs
-
-    return Path(platformdirs.user_cache_dir("cariface"))
+    """The package cache folder (see :func:`cariface.utils.files.cache_root`)."""
+    return cache_root()
 
 
 class ContentHash:
@@ -73,23 +67,6 @@ class ContentHash:
 
     def hexdigest(self, length: int = 16) -> str:
         return self._h.hexdigest()[:length]
-
-
-def atomic_save_npz(path: str | os.PathLike, **arrays) -> Path:
-    """Write ``arrays`` to ``path`` (.npz, uncompressed) atomically; returns the path."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-        os.chmod(tmp, 0o644)  # mkstemp makes it owner-only; a dataset cache is read by others
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
 
 
 def load_npz(path: str | os.PathLike) -> dict[str, np.ndarray]:

@@ -39,7 +39,7 @@ import numpy as np
 import roma
 import torch
 
-from cariface.geometry.deformation import matrix_to_sym, sym_to_matrix
+from cariface.geometry.deformation import sym_to_matrix
 
 __all__ = [
     "RingData",

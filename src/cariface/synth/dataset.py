@@ -17,7 +17,6 @@ from the committed samples only.
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import io
 import json
@@ -27,6 +26,8 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+
+from cariface.utils.files import atomic_write_bytes
 
 from .world import (GENERATOR_VERSION, RUNTIME_KEYS, SynthWorld, assignment, default_cache_root, merge_settings,
                     resolve_face_model)
@@ -41,18 +42,6 @@ LIST_FILES = {
 def sample_name(index: int) -> str:
     """File stem of sample ``index``: six digits (more when needed)."""
     return f"{index:06d}"
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        raise
 
 
 def _npy_bytes(a: np.ndarray) -> bytes:
@@ -74,10 +63,10 @@ def write_sample(out: Path, sample, png_compression: int = 1) -> None:
                            [cv2.IMWRITE_PNG_COMPRESSION, int(png_compression)])
     if not ok:
         raise RuntimeError(f"PNG encoding failed for sample {name}")
-    _atomic_write(out / "images" / f"{name}.png", png.tobytes())
-    _atomic_write(out / "landmarks" / f"{name}.npy", _npy_bytes(np.ascontiguousarray(sample.landmarks, dtype=np.float64)))
-    _atomic_write(out / "vertices" / f"{name}.npy", _npy_bytes(np.ascontiguousarray(sample.vertices.T, dtype=np.float64)))
-    _atomic_write(out / "meta" / f"{name}.json", json.dumps(sample.meta, indent=1).encode())
+    atomic_write_bytes(out / "images" / f"{name}.png", png.tobytes())
+    atomic_write_bytes(out / "landmarks" / f"{name}.npy", _npy_bytes(np.ascontiguousarray(sample.landmarks, dtype=np.float64)))
+    atomic_write_bytes(out / "vertices" / f"{name}.npy", _npy_bytes(np.ascontiguousarray(sample.vertices.T, dtype=np.float64)))
+    atomic_write_bytes(out / "meta" / f"{name}.json", json.dumps(sample.meta, indent=1).encode())
 
 
 def _settings_record(settings: dict) -> dict:
@@ -142,7 +131,7 @@ def write_lists(out: Path, num_samples: int, seed: int, settings: dict) -> dict:
         counts[f"{split}_{domain}"] += 1
     for split, files in LIST_FILES.items():
         for fname, ls in zip(files, lines[split]):
-            _atomic_write(out / fname, "".join(x + "\n" for x in ls).encode())
+            atomic_write_bytes(out / fname, "".join(x + "\n" for x in ls).encode())
     counts["train"] = len(lines["train"][0])
     counts["test"] = len(lines["test"][0])
     return counts
@@ -192,7 +181,7 @@ def generate_dataset(out_dir: str | os.PathLike, num_samples: int, seed: int = 0
             )
     if face_model is None:
         face_model = resolve_face_model(settings["face_model"])
-    _atomic_write(info_path, json.dumps({**record, "num_samples": num_samples, "complete": False}, indent=1).encode())
+    atomic_write_bytes(info_path, json.dumps({**record, "num_samples": num_samples, "complete": False}, indent=1).encode())
     from cariface.geometry.template import write_template_folder
 
     write_template_folder(face_model.template, out / "template")
@@ -230,7 +219,7 @@ def generate_dataset(out_dir: str | os.PathLike, num_samples: int, seed: int = 0
     info = {**record, "num_samples": num_samples, "complete": complete, "counts": counts,
             "template": face_model.template.name, "num_vertices": int(face_model.template.num_vertices),
             "seconds": round(time.perf_counter() - t0, 2)}
-    _atomic_write(info_path, json.dumps(info, indent=1).encode())
+    atomic_write_bytes(info_path, json.dumps(info, indent=1).encode())
     return out
 
 

@@ -37,6 +37,7 @@ import torch
 
 from cariface.geometry import DeformationModel
 from cariface.geometry.deformation import matrix_to_sym
+from cariface.utils.files import atomic_save_npz
 
 from .regions import PAIRS, REGION_NAMES, inter_ocular, region_weights, side_field
 
@@ -275,7 +276,6 @@ class ShapeSampler:
             self._encode_basis()
             return
         import hashlib
-        import os
         from pathlib import Path
 
         h = hashlib.sha256(b"synth-basis-1")
@@ -291,11 +291,7 @@ class ShapeSampler:
             except (OSError, ValueError, KeyError):
                 pass  # unreadable: encode again and overwrite
         self._encode_basis()
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        with open(tmp, "wb") as f:
-            np.savez(f, r=self._basis_r, L=self._basis_L)
-        os.replace(tmp, path)
+        atomic_save_npz(path, r=self._basis_r, L=self._basis_L)
 
     def _encode_basis(self) -> None:
         fm = self.fm

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from cariface.geometry import camera
+from cariface.utils.files import cache_root
 
 from .labels import extend_candidates, landmark_labels
 from .looks import LOOKS, PaintLayout, background, finish, head_extras, paint_map, sample_look, sample_shading
@@ -58,17 +59,9 @@ DEFAULT_SETTINGS: dict = {
 }
 # settings that change no sample (excluded from the cache key)
 RUNTIME_KEYS = ("workers", "basis_cache")
-CACHE_ENV = "CARIFACE_CACHE"
-
-
 def default_cache_root() -> Path:
-    """``$CARIFACE_CACHE/synth`` if set, else platformdirs' user cache dir ``cariface``/synth."""
-    env = os.environ.get(CACHE_ENV)
-    if env:
-        return Path(env).expanduser() / "synth"
-    import platformdirs
-
-    return Path(platformdirs.user_cache_dir("cariface")) / "synth"
+    """Where synthetic sets are cached: ``cache_root()/synth`` (see :mod:`cariface.utils.files`)."""
+    return cache_root() / "synth"
 
 
 def merge_settings(overrides: dict | None) -> dict:

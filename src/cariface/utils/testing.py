@@ -86,7 +86,6 @@ class _ToySet(Dataset):
         from cariface.model.pose import initial_pose
 
         g = torch.Generator().manual_seed(seed)
-        V = template.num_vertices
         base = torch.as_tensor(template.vertices, dtype=torch.float64)
         # smooth global deformations: per-axis scale and a quadratic bend
         sc = 1.0 + deform * (torch.rand(num, 1, 3, generator=g, dtype=torch.float64) - 0.5)

@@ -1,0 +1,75 @@
+"""The package's cache folder and atomic file writes (one home for both).
+
+Every write that a killed job could leave half-done goes through
+:func:`atomic_path`: the data is written to a temporary file in the destination
+folder and moved into place with ``os.replace`` only when the write succeeded,
+so readers see either the old file or the new one, never a truncated one.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+
+CACHE_ENV = "CARIFACE_CACHE"
+
+
+def cache_root() -> Path:
+    """``$CARIFACE_CACHE`` if set, else the platform's user cache dir for ``cariface``."""
+    env = os.environ.get(CACHE_ENV)
+    if env:
+        return Path(env).expanduser()
+    import platformdirs
+
+    return Path(platformdirs.user_cache_dir("cariface"))
+
+
+@contextmanager
+def atomic_path(path: str | os.PathLike, mode: int = 0o644) -> Iterator[Path]:
+    """A temporary path next to ``path`` that replaces it when the block exits cleanly.
+
+    The temporary name keeps ``path``'s suffix, so writers that pick the format
+    from the extension (``cv2.imwrite``, ``np.save``) work on it. The parent
+    folder is created. On an exception the temporary file is removed and
+    ``path`` is left as it was.
+
+    Args:
+        path: the final file.
+        mode: permission bits of the final file (mkstemp makes owner-only files;
+            caches may be shared).
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=f".tmp{path.suffix}")
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        os.chmod(tmp, mode)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically; returns the path."""
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
+    return Path(path)
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
+    """UTF-8 text version of :func:`atomic_write_bytes`."""
+    return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def atomic_save_npz(path: str | os.PathLike, **arrays: np.ndarray) -> Path:
+    """``np.savez`` (uncompressed) of ``arrays`` to ``path``, atomically; returns the path."""
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        np.savez(f, **arrays)
+    return Path(path)
