@@ -52,3 +52,51 @@ def test_update_carries_no_gradient_and_validates():
     with pytest.raises(ValueError, match="target"):
         update_landmark_ids(verts, pose, torch.as_tensor(tpl.landmarks), torch.as_tensor(tpl.contour_candidates))
     assert math.isfinite(float(pose.sum()))
+
+
+def _bfm_pose(face_model, yaw_deg):
+    tpl = face_model.template
+    verts = torch.as_tensor(tpl.vertices, dtype=torch.float64)[None]
+    pose = torch.tensor([[150.0, 0.0, math.radians(yaw_deg), 0.0, 112.0, 112.0]], dtype=torch.float64)
+    return tpl, verts, pose
+
+
+def test_visibility_mode_keeps_facing_contour_and_moves_the_far_side(face_model):
+    from cariface.model.silhouette import FACING_THRESHOLD, vertex_normals
+
+    tpl, verts, pose = _bfm_pose(face_model, 0.0)
+    fixed = torch.as_tensor(tpl.landmarks)
+    args = (fixed, torch.as_tensor(tpl.contour_candidates))
+    faces = torch.as_tensor(tpl.faces)
+    frontal = update_landmark_ids(verts, pose, *args, mode="visibility", faces=faces)[0]
+    facing = vertex_normals(verts, faces)[0, fixed[:17], 2] > FACING_THRESHOLD
+    # (the BFM jaw-line vertices 2..5 / 11..14 sit on the underside of the jaw: even
+    # frontally their normals point away, and the labels use the outline there too)
+    assert 4 <= int(facing.sum()) < 17
+    assert torch.equal(frontal[:17][facing], fixed[:17][facing])
+    tpl, verts, pose = _bfm_pose(face_model, 50.0)  # nose to image right: landmarks 9..16 turn away
+    turned = update_landmark_ids(verts, pose, *args, mode="visibility", faces=faces)[0]
+    assert torch.equal(turned[:2], fixed[:2])  # the near side still faces the camera
+    moved = project(verts[:, turned[10:17]], pose) - project(verts[:, fixed[10:17]], pose)
+    # the far side's fixed vertices have turned behind the outline, which projects further out
+    assert (moved[0, :, 0] > 3).all()
+
+
+def test_visibility_mode_agrees_with_the_synthetic_labels(face_model):
+    from cariface.synth.labels import landmark_labels
+
+    for yaw in (-45.0, 35.0, 55.0):
+        tpl, verts, pose = _bfm_pose(face_model, yaw)
+        ids = update_landmark_ids(verts, pose, torch.as_tensor(tpl.landmarks), torch.as_tensor(tpl.contour_candidates),
+                                  mode="visibility", faces=torch.as_tensor(tpl.faces))
+        ours = project(verts[:, ids[0, :17]], pose)[0].numpy()
+        labels = landmark_labels(verts[0].numpy(), pose[0].numpy(), tpl).landmarks[:17]
+        # the labels interpolate between candidates, we pick one: within one candidate spacing
+        assert abs(ours - labels).max() < 6.0, (yaw, abs(ours - labels).max())
+
+
+def test_visibility_mode_needs_faces():
+    tpl, verts, pose = _setup()
+    with pytest.raises(ValueError, match="faces"):
+        update_landmark_ids(verts, pose, torch.as_tensor(tpl.landmarks), torch.as_tensor(tpl.contour_candidates),
+                            mode="visibility")

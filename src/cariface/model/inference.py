@@ -9,7 +9,7 @@
     out.save_mesh("face.obj")
 
 Without labels the contour landmarks use the label-free silhouette rule
-("outline", :mod:`cariface.model.silhouette`) when the model was trained with
+("visibility", :mod:`cariface.model.silhouette`: the rule the synthetic labels follow) when the model was trained with
 the silhouette update.
 """
 
@@ -100,7 +100,7 @@ class Predictor:
                              crop_scale=self.crop_scale)
         x = prep["image"].to(self.device)
         out = self.model(x)
-        lm = self.model.predict_landmarks(out["vertices"], out["pose"], None, mode="outline")
+        lm = self.model.predict_landmarks(out["vertices"], out["pose"], None, mode="visibility")
         crop = prep["crop"].to(torch.float64)
         lm_crop = lm[0].double().cpu()
         lm_img = uncrop_landmarks(lm_crop.numpy(), crop[0].numpy())

@@ -185,10 +185,10 @@ class CariFaceModule(L.LightningModule):
         use = self.hparams.silhouette_update if silhouette is None else silhouette
         B = vertices.shape[0]
         if target is None and mode == "label":
-            mode = "outline"  # no labels (inference): the label-free silhouette rule
+            mode = "visibility"  # no labels (inference): the rule the synthetic labels follow
         if not use:
             return self.landmark_ids.expand(B, 68)
-        return update_landmark_ids(vertices, pose, self.landmark_ids, self.contour_candidates, target, mode)
+        return update_landmark_ids(vertices, pose, self.landmark_ids, self.contour_candidates, target, mode, self.faces)
 
     def predict_landmarks(self, vertices, pose, target=None, silhouette=None, mode="label"):
         """Projected landmarks (B,68,2) crop pixels from vertices (B,V,3) and pose (B,6)."""

@@ -7,9 +7,14 @@ re-chosen among them. Two criteria:
 
 * ``label`` (training, validation, test - the paper's update): the candidate
   whose projection is closest to the labelled 2D landmark j.
-* ``outline`` (inference, no labels): the candidate that lies furthest out
-  from the projected face centre along its row's direction, i.e. on the
-  silhouette as seen by the camera.
+* ``visibility`` (inference, no labels; the default there): the rule the
+  synthetic labels follow (:mod:`cariface.synth.labels`). A contour landmark
+  whose fixed vertex faces the camera (camera-frame normal z above 0.05) keeps
+  it; otherwise it takes the candidate where the row turns from facing away to
+  facing the camera, i.e. the occluding contour (the crossing that projects
+  furthest from the face centre when there are several).
+* ``outline`` (no labels): the candidate that lies furthest out from the
+  projected face centre along its row's direction.
 
 The choice is an index; no gradient flows through it.
 """
@@ -18,7 +23,40 @@ from __future__ import annotations
 
 import torch
 
-from cariface.geometry.camera import project
+from cariface.geometry.camera import camera_depth, project
+
+FACING_THRESHOLD = 0.05  # camera-frame normal z above which a contour vertex counts as facing the camera
+
+
+def vertex_normals(vertices: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
+    """Unit area-weighted vertex normals: vertices (B, V, 3), faces (F, 3) int64 -> (B, V, 3)."""
+    p = vertices[:, faces]  # (B, F, 3, 3)
+    fn = torch.cross(p[:, :, 1] - p[:, :, 0], p[:, :, 2] - p[:, :, 0], dim=-1)
+    n = torch.zeros_like(vertices)
+    for k in range(3):
+        n.index_add_(1, faces[:, k], fn)
+    return n / n.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+
+
+def _visibility_choice(vertices, pose, landmark_ids, candidates, faces, pix) -> torch.Tensor:
+    """(B, 17) chosen candidate positions or -1 where the fixed vertex is kept."""
+    if faces is None:
+        raise ValueError("visibility mode needs the template faces (F, 3)")
+    nz = camera_depth(vertex_normals(vertices, faces.to(vertices.device)), pose)  # (B, V) camera z of normals
+    K = candidates.shape[1]
+    nz_c = nz[:, candidates.reshape(-1)].reshape(-1, 17, K)
+    cross = (nz_c[..., :-1] <= 0) & (nz_c[..., 1:] > 0)  # (B, 17, K-1)
+    centre = project(vertices.mean(1, keepdim=True), pose)  # (B, 1, 2)
+    out = (pix[..., :-1, :] - centre[:, :, None, :]).norm(dim=-1)
+    k = torch.where(cross, out, torch.full_like(out, -float("inf"))).argmax(-1)  # (B, 17)
+    a = torch.gather(nz_c, 2, k[..., None])[..., 0].abs()
+    b = torch.gather(nz_c, 2, (k + 1)[..., None])[..., 0].abs()
+    pick = torch.where(b < a, k + 1, k)
+    # no crossing: the whole row faces the camera (take its back end) or faces away (its front end)
+    fallback = torch.where(nz_c[..., 0] > 0, torch.zeros_like(k), torch.full_like(k, K - 1))
+    pick = torch.where(cross.any(-1), pick, fallback)
+    facing = nz[:, landmark_ids[:17].to(vertices.device)] > FACING_THRESHOLD
+    return torch.where(facing, torch.full_like(pick, -1), pick)
 
 
 def _candidate_pixels(vertices: torch.Tensor, pose: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
@@ -36,6 +74,7 @@ def update_landmark_ids(
     candidates: torch.Tensor,
     target: torch.Tensor | None = None,
     mode: str = "label",
+    faces: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Per-sample landmark vertex ids with the contour ids re-chosen.
 
@@ -45,7 +84,8 @@ def update_landmark_ids(
         landmark_ids: (68,) int64 fixed landmark vertex ids.
         candidates: (17, K) int64 candidate vertex ids per contour landmark.
         target: (B, 68, 2) labelled landmarks in crop pixels (needed for ``label``).
-        mode: "label" or "outline" (see module docstring).
+        mode: "label", "visibility" or "outline" (see module docstring).
+        faces: (F, 3) int64 template triangles (needed for ``visibility``).
     Returns:
         (B, 68) int64 vertex ids; rows 17..67 equal ``landmark_ids``.
     """
@@ -66,10 +106,13 @@ def update_landmark_ids(
         direction = rel.mean(2, keepdim=True)
         direction = direction / direction.norm(dim=-1, keepdim=True).clamp_min(1e-6)
         best = (rel * direction).sum(-1).argmax(-1)
+    elif mode == "visibility":
+        best = _visibility_choice(vertices, pose, landmark_ids, candidates, faces, pix)
     else:
-        raise ValueError(f"silhouette mode must be 'label' or 'outline', got {mode!r}")
+        raise ValueError(f"silhouette mode must be 'label', 'visibility' or 'outline', got {mode!r}")
     ids = landmark_ids.to(vertices.device).expand(B, 68).clone()
-    ids[:, :17] = torch.gather(candidates.to(vertices.device).expand(B, -1, -1), 2, best[..., None])[..., 0]
+    chosen = torch.gather(candidates.to(vertices.device).expand(B, -1, -1), 2, best.clamp_min(0)[..., None])[..., 0]
+    ids[:, :17] = torch.where(best >= 0, chosen, ids[:, :17])
     return ids
 
 
