@@ -21,18 +21,9 @@ from typing import Any
 import lightning as L
 import numpy as np
 
+from cariface.utils.run import to_plain
+
 log = logging.getLogger(__name__)
-
-
-def _plain(x):
-    try:
-        from omegaconf import DictConfig, ListConfig, OmegaConf
-
-        if isinstance(x, (DictConfig, ListConfig)):
-            return OmegaConf.to_container(x, resolve=True)
-    except ImportError:  # pragma: no cover
-        pass
-    return x
 
 
 def test_figures(outputs: dict[str, Any], auc_threshold=None, failure_threshold=None) -> tuple[dict, dict]:
@@ -81,11 +72,11 @@ class TestReport(L.Callback):
     def __init__(self, output_dir: str | None = None, auc_threshold=None, failure_threshold=None,
                  ced_threshold: float | None = None, grid_images: int = 16, extra: dict | None = None):
         self.output_dir = output_dir
-        self.auc_threshold = _plain(auc_threshold)
-        self.failure_threshold = _plain(failure_threshold)
+        self.auc_threshold = to_plain(auc_threshold)
+        self.failure_threshold = to_plain(failure_threshold)
         self.ced_threshold = None if ced_threshold is None else float(ced_threshold)
         self.grid_images = int(grid_images)
-        self.extra = dict(_plain(extra) or {})
+        self.extra = dict(to_plain(extra) or {})
         self.metrics: dict[str, float] = {}
 
     def on_test_end(self, trainer, pl_module) -> None:

@@ -10,6 +10,7 @@ import numpy as np
 from torch.utils.data import DataLoader
 
 from cariface.geometry.landmarks import IBUG68_FLIP
+from cariface.utils.run import to_plain
 
 from .dataset import CariDataset, SampleOptions
 from .formats import SampleRecord, check_vertex_file, hash_split, read_caricature_data, read_release
@@ -18,18 +19,6 @@ from .transforms import AugmentConfig
 log = logging.getLogger(__name__)
 
 SOURCES = ("synthetic", "release", "caricature_data")
-
-
-def _plain(x):
-    """OmegaConf containers -> plain Python (Hydra passes DictConfig for nested blocks)."""
-    try:
-        from omegaconf import DictConfig, ListConfig, OmegaConf
-
-        if isinstance(x, (DictConfig, ListConfig)):
-            return OmegaConf.to_container(x, resolve=True)
-    except ImportError:  # pragma: no cover
-        pass
-    return x
 
 
 def _worker_init(worker_id: int) -> None:
@@ -111,16 +100,16 @@ class CariDataModule(L.LightningDataModule):
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
         self.source = source
         self._root = None if root is None else Path(root).expanduser()
-        self.synthetic = dict(_plain(synthetic) or {})
+        self.synthetic = dict(to_plain(synthetic) or {})
         self.cache_root = cache_root
-        self._template_spec = _plain(template)
+        self._template_spec = to_plain(template)
         self._template = None
         self._template_loaded = False
         self.use_augmented = bool(use_augmented)
         self.batch_size = int(batch_size)
         self.eval_batch_size = int(eval_batch_size or batch_size)
         self.num_workers = int(num_workers)
-        aug = _plain(augment)
+        aug = to_plain(augment)
         self.train_options = SampleOptions(
             image_size=int(image_size),
             crop_scale=float(crop_scale),

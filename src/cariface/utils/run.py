@@ -107,3 +107,12 @@ def instantiate_list(node: Any) -> list:
         elif sub is not None:
             raise ValueError(f"config entry {name!r} has no _target_")
     return out
+
+
+def to_plain(x: Any) -> Any:
+    """OmegaConf containers -> plain Python (Hydra passes DictConfig for nested blocks); anything else as is."""
+    from omegaconf import DictConfig, ListConfig, OmegaConf
+
+    if isinstance(x, (DictConfig, ListConfig)):
+        return OmegaConf.to_container(x, resolve=True)
+    return x
