@@ -135,7 +135,7 @@ def test_rotations_at_special_angles_have_finite_values_and_gradients(cap_dm, an
     assert torch.isfinite(out).all() and torch.isfinite(dr.grad).all()
     # and the log side: encoding a mesh rotated by that angle is finite too
     R = torch.linalg.matrix_exp(torch.tensor([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]]) * angle / axis.norm())
-    v = torch.tensor(cap_dm._verts) @ R.T
+    v = torch.tensor(cap_dm.template_vertices) @ R.T
     enc = cap_dm.encode(v)
     assert torch.isfinite(enc).all()
     assert abs(enc[0, :, :3].norm(dim=-1).mean().item() - angle) < 1e-5

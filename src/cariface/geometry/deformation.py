@@ -30,7 +30,6 @@ class _DeviceState(NamedTuple):
     src: torch.Tensor
     dst: torch.Tensor
     weight: torch.Tensor
-    d: torch.Tensor
     gram_inv: torch.Tensor
     gram: torch.Tensor
     normal: torch.Tensor
@@ -89,8 +88,8 @@ class DeformationModel(torch.nn.Module):
         self.max_condition = float(max_condition)
         self.edges = lap.cotangent_edges(verts, faces, min_weight=min_weight)
         self._verts = verts
-        self._laplacian = lap.laplacian_matrix(self.num_vertices, self.edges)
-        self._d, self._M = lap.rhs_matrices(verts, self.edges)
+        laplacian = lap.laplacian_matrix(self.num_vertices, self.edges)
+        d, M = lap.rhs_matrices(verts, self.edges)
         order, parent = lap.bfs_order(self.num_vertices, self.edges)
         self._parent = parent
         self._levels = bfs_levels(order, parent)
@@ -100,13 +99,13 @@ class DeformationModel(torch.nn.Module):
         free = np.ones(self.num_vertices)
         free[self._pins] = 0.0
         F = sp.diags(free)
-        self._system = (F @ self._laplacian @ F + sp.diags(1.0 - free)).tocsc()
+        self._system = (F @ laplacian @ F + sp.diags(1.0 - free)).tocsc()
         # b = 1/2 (T_i d_i + sum_j c_ij T_j e_ij) as one sparse (V, 3V) matrix on T.
         D = sp.coo_matrix(
-            (self._d.reshape(-1), (np.repeat(np.arange(self.num_vertices), 3), np.arange(3 * self.num_vertices))),
-            shape=self._M.shape,
+            (d.reshape(-1), (np.repeat(np.arange(self.num_vertices), 3), np.arange(3 * self.num_vertices))),
+            shape=M.shape,
         )
-        self._rhs = (0.5 * (F @ (self._M + D))).tocsr()
+        self._rhs = (0.5 * (F @ (M + D))).tocsr()
         e = verts[self.edges.src] - verts[self.edges.dst]
         gram = np.zeros((self.num_vertices, 3, 3))
         np.add.at(gram, self.edges.src, self.edges.weight[:, None, None] * e[:, :, None] * e[:, None, :])
@@ -133,7 +132,6 @@ class DeformationModel(torch.nn.Module):
                 src=t(self.edges.src, torch.int64),
                 dst=t(self.edges.dst, torch.int64),
                 weight=t(self.edges.weight),
-                d=t(self._d),
                 gram_inv=t(np.linalg.pinv(self._gram)),
                 gram=t(self._gram),
                 normal=t(self._normals),
@@ -257,7 +255,7 @@ class DeformationModel(torch.nn.Module):
         r = log_so3(R)
         if consistent and bool((r.norm(dim=-1) > 0.5 * np.pi).any()):
             st = self._state(T.device)
-            r = make_consistent(r, None, st.parent, st.levels)
+            r = make_consistent(r, st.parent, st.levels)
         return torch.cat([r, matrix_to_sym(S)], dim=-1).to(T.dtype)
 
     def encode(self, vertices: torch.Tensor) -> torch.Tensor:

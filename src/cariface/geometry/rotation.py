@@ -37,7 +37,7 @@ def polar(T: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return R, S
 
 
-def make_consistent(r: torch.Tensor, order, parent: torch.Tensor, levels: list[torch.Tensor]) -> torch.Tensor:
+def make_consistent(r: torch.Tensor, parent: torch.Tensor, levels: list[torch.Tensor]) -> torch.Tensor:
     """Choose, per vertex, the 2 pi branch of its axis-angle closest to its BFS parent's.
 
     The principal log jumps from theta r_hat to (theta - 2 pi) r_hat as a region's
@@ -49,8 +49,9 @@ def make_consistent(r: torch.Tensor, order, parent: torch.Tensor, levels: list[t
 
     Args:
         r: (B, V, 3) principal axis-angles.
-        order, parent: from :func:`cariface.geometry.laplacian.bfs_order`.
-        levels: list of (n_l,) int64 vertex ids per BFS depth (depth >= 1).
+        parent: (V,) int64 BFS-forest parent of each vertex (-1 for roots), from
+            :func:`cariface.geometry.laplacian.bfs_order`.
+        levels: list of (n_l,) int64 vertex ids per BFS depth (depth >= 1), parents first.
     Returns:
         (B, V, 3) axis-angles of the same rotations.
     """
