@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import cv2
@@ -10,6 +9,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from tests.conftest import reference_dir
 from cariface.data.crop import crop_from_landmarks
 from cariface.data.formats import (
     BadSampleError,
@@ -25,9 +25,7 @@ from .helpers import write_caricature_data, write_release
 
 
 def reference_testset_dir() -> Path:
-    env = os.environ.get("CARIFACE_SHARED")
-    shared = Path(env) if env else Path(__file__).resolve().parents[2] / ".." / "shared"
-    return shared / "reference" / "caricatureface" / "testset"
+    return reference_dir() / "testset"
 
 
 def test_reference_testset_reads_and_crops_inside():

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+from tests.conftest import reference_dir
 from cariface.eval.metrics import (
     auc,
     ced,
@@ -19,12 +19,8 @@ from cariface.eval.metrics import (
     vertex_rmse,
 )
 
-REPO = Path(__file__).resolve().parents[2]
-
-
 def _reference_dir() -> Path:
-    shared = Path(os.environ.get("CARIFACE_SHARED", REPO / ".." / "shared"))
-    return shared / "reference" / "caricatureface" / "testset"
+    return reference_dir() / "testset"
 
 
 def _toy_face(n: int = 3, seed: int = 0) -> np.ndarray:

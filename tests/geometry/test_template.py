@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import os
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+from tests.conftest import reference_dir
 from cariface.geometry.template import (
     Template,
     load_template,
@@ -18,12 +17,9 @@ from cariface.geometry.template import (
 )
 
 
-def _shared() -> Path:
-    env = os.environ.get("CARIFACE_SHARED")
-    return Path(env) if env else Path(__file__).resolve().parents[2] / ".." / "shared"
 
 
-REFERENCE = _shared() / "reference" / "caricatureface"
+REFERENCE = reference_dir()
 
 
 def grid_mesh(n: int = 5, hole: bool = False) -> tuple[np.ndarray, np.ndarray]:
