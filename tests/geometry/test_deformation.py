@@ -162,14 +162,6 @@ def test_decode_gradients_reach_dr_and_float32_matches(cap_dm):
     assert torch.allclose(out.double(), ref, atol=1e-4)  # float32 factor: ~2e-5 at RMS radius 0.5
 
 
-def test_dense_and_sparse_backends_agree(cap_template):
-    sparse = DeformationModel(cap_template, backend="sparse")
-    dense = DeformationModel(cap_template, backend="dense")
-    torch.manual_seed(1)
-    dr = sparse.identity_dr(4, torch.float64) + 0.05 * torch.randn(4, cap_template.num_vertices, 9, dtype=torch.float64)
-    assert torch.allclose(sparse.decode(dr), dense.decode(dr), atol=1e-10)
-
-
 def test_combine_matches_eq4(cap_template, cap_dm):
     torch.manual_seed(2)
     v = torch.tensor(cap_template.vertices)

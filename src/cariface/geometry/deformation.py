@@ -18,11 +18,13 @@ import torch
 
 from . import laplacian as lap
 from .rotation import bfs_levels, exp_so3, log_so3, make_consistent, polar
-from .solve import DenseInverse, SparseCholesky, SPDSolver, sparse_matmul, spd_solve
+from .block_cholesky import BlockCholesky
+from .solve import DenseInverse, SparseCholesky, SPDSolver, transform_solve
 from .template import Template
 
 DR_DIM = 9
 _SYM = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+_BACKENDS = ("auto", "sparse", "cholmod", "dense")
 
 
 class _DeviceState(NamedTuple):
@@ -59,7 +61,9 @@ class DeformationModel(torch.nn.Module):
     Args:
         template: the reference mesh (only ``vertices`` and ``faces`` are used).
         backend: ``"auto"`` (sparse Cholesky on CPU, dense inverse on CUDA),
-            ``"sparse"`` or ``"dense"``.
+            ``"sparse"`` (block sparse Cholesky with dense fronts, see
+            :mod:`cariface.geometry.block_cholesky`), ``"cholmod"`` (CHOLMOD
+            through cholespy) or ``"dense"`` (a precomputed inverse).
         min_weight: cotangent weight clamp, relative to the mean weight.
         normal_weight: weight of the vertex-normal term used where the plain
             one-ring fit is ill-conditioned or reflected, relative to the mean
@@ -77,8 +81,8 @@ class DeformationModel(torch.nn.Module):
         max_condition: float = 1e6,
     ):
         super().__init__()
-        if backend not in ("auto", "sparse", "dense"):
-            raise ValueError(f"backend must be 'auto', 'sparse' or 'dense', got {backend!r}")
+        if backend not in _BACKENDS:
+            raise ValueError(f"backend must be one of {', '.join(map(repr, _BACKENDS))}, got {backend!r}")
         verts = np.asarray(template.vertices, dtype=np.float64)
         faces = np.asarray(template.faces, dtype=np.int64)
         self.backend = backend
@@ -142,7 +146,7 @@ class DeformationModel(torch.nn.Module):
         return self._states[key]
 
     def resolved_backend(self, device: torch.device) -> str:
-        """The solve backend used on ``device`` ("sparse" or "dense")."""
+        """The solve backend used on ``device`` ("sparse", "cholmod" or "dense")."""
         if self.backend != "auto":
             return self.backend
         return "dense" if torch.device(device).type == "cuda" else "sparse"
@@ -153,8 +157,11 @@ class DeformationModel(torch.nn.Module):
         backend = self.resolved_backend(device)
         key = (str(device), backend)
         if key not in self._solvers:
-            cls = SparseCholesky if backend == "sparse" else DenseInverse
-            self._solvers[key] = cls(self._system, device=device)
+            if backend == "sparse":
+                self._solvers[key] = BlockCholesky(self._system, self._verts, device=device)
+            else:
+                cls = SparseCholesky if backend == "cholmod" else DenseInverse
+                self._solvers[key] = cls(self._system, device=device)
         return self._solvers[key]
 
     def _rhs_matrix(self, device: torch.device, dtype: torch.dtype):
@@ -287,14 +294,8 @@ class DeformationModel(torch.nn.Module):
             differentiable in T.
         """
         T = self._check_last(T, (3, 3), "T")
-        with torch.autocast(device_type=T.device.type, enabled=False):
-            B, V = T.shape[:2]
-            N, Nt = self._rhs_matrix(T.device, T.dtype)
-            X = T.permute(1, 3, 2, 0).reshape(3 * V, 3 * B)  # rows (j, c), cols (a, b)
-            rhs = sparse_matmul(N, Nt, X)  # (V, 3B)
-            x = spd_solve(rhs, self.solver(T.device))
-            verts = x.reshape(V, 3, B).permute(2, 0, 1)
-            return verts - verts.mean(dim=1, keepdim=True)
+        N, Nt = self._rhs_matrix(T.device, T.dtype)
+        return transform_solve(T, N, Nt, self.solver(T.device))
 
     def decode(self, dr: torch.Tensor) -> torch.Tensor:
         """DR (B, V, 9) -> centred vertices (B, V, 3); ``solve(dr_to_transform(dr))``."""

@@ -1,44 +1,54 @@
-"""Prefactored symmetric positive definite solves as autograd Functions.
+"""Prefactored symmetric positive definite solves, and the T -> vertices layer as one autograd Function.
 
 The reconstruction system ``A x = b`` (A fixed, SPD, n x n) is solved for many
-right-hand sides per training step. Two backends share one interface:
+right-hand sides per training step. Backends share the :class:`SPDSolver`
+interface:
 
-* ``SparseCholesky``: CHOLMOD through ``cholespy``; CPU (and CUDA, at most 128
-  right-hand sides per call, handled by chunking).
+* ``BlockCholesky`` (in :mod:`cariface.geometry.block_cholesky`): block sparse
+  Cholesky with dense fronts on torch's BLAS; the CPU default.
+* ``SparseCholesky``: CHOLMOD through ``cholespy``; CPU and CUDA (right-hand
+  sides go in chunks: cholespy takes at most 128 per call on CUDA, and on the
+  CPU chunks of 48 run faster per column than one wide call).
 * ``DenseInverse``: a precomputed ``A^{-1}`` and one matrix product; what the
   official release does, kept as the baseline and because a dense product can
   win on a GPU.
 
 Float64 right-hand sides are solved in float64, float32 ones in float32 (see
-each class); nothing here runs under autocast or TF32. Backward of ``x = A^{-1} b`` is ``A^{-1} g``
-(A symmetric): the same solve.
+each class); nothing here runs under autocast or TF32. Backward of
+``x = A^{-1} b`` is ``A^{-1} g`` (A symmetric): the same solve.
 """
 
 from __future__ import annotations
+
+import math
+import threading
 
 import numpy as np
 import scipy.sparse as sp
 import torch
 
-_CUDA_MAX_RHS = 128
-
 
 class SPDSolver:
-    """Interface: ``solve(b: (n, k) tensor) -> (n, k) tensor`` (no autograd)."""
+    """Interface: ``solve(b, out=None)`` with ``b`` (n, k) -> (n, k) (no autograd).
+
+    ``columns`` is the number of right-hand sides a call handles best (None:
+    any number); :func:`transform_solve` feeds batches in chunks of that width.
+    """
 
     n: int
+    columns: int | None = None
 
-    def solve(self, b: torch.Tensor) -> torch.Tensor:  # pragma: no cover - interface
+    def solve(self, b: torch.Tensor, out: torch.Tensor | None = None) -> torch.Tensor:  # pragma: no cover
         raise NotImplementedError
 
 
 class SparseCholesky(SPDSolver):
     """CHOLMOD factor of a sparse SPD matrix, one per dtype (float32 and float64).
 
-    A float32 right-hand side is solved with a float32 factor: on the
-    reconstruction system its relative error is about 5e-6 (measured against
-    the float64 factor), well inside float32 training, and it saves two
-    full-size conversions per solve. Anything else is solved in float64.
+    A float32 right-hand side goes to cholespy's float32 entry point (its
+    relative error on the reconstruction system is about 5e-6 against
+    float64, well inside float32 training) and saves two full-size
+    conversions per solve. Anything else is solved in float64.
 
     Args:
         A: (n, n) scipy sparse SPD matrix (float64).
@@ -49,6 +59,10 @@ class SparseCholesky(SPDSolver):
         A = sp.coo_matrix(A)
         self.n = A.shape[0]
         self.device = torch.device(device)
+        # cholespy takes at most 128 columns per call on CUDA; on the CPU
+        # CHOLMOD runs about 20% faster per column in calls of about 48
+        # (the double-precision work array then stays in L2) than in one of 96.
+        self.columns = 126 if self.device.type == "cuda" else 48
         self._coo = A
         self._solvers: dict = {}
 
@@ -67,20 +81,25 @@ class SparseCholesky(SPDSolver):
             )
         return self._solvers[dtype]
 
-    def solve(self, b: torch.Tensor) -> torch.Tensor:
+    def solve(self, b: torch.Tensor, out: torch.Tensor | None = None) -> torch.Tensor:
         work = torch.float32 if b.dtype == torch.float32 else torch.float64
         rhs = b.detach().to(self.device, work).contiguous()
         solver = self._solver(work)
-        out = torch.empty_like(rhs)
-        if self.device.type == "cuda" and rhs.shape[1] > _CUDA_MAX_RHS:
-            for k in range(0, rhs.shape[1], _CUDA_MAX_RHS):
-                chunk = rhs[:, k : k + _CUDA_MAX_RHS].contiguous()
-                res = torch.empty_like(chunk)
-                solver.solve(chunk, res)
-                out[:, k : k + _CUDA_MAX_RHS] = res
-        else:
-            solver.solve(rhs, out)
-        return out.to(b.dtype)
+        direct = out is not None and out.dtype == work and out.device == self.device and out.is_contiguous()
+        x = out if direct else torch.empty_like(rhs)
+        for k in range(0, rhs.shape[1], self.columns):
+            if rhs.shape[1] <= self.columns:
+                solver.solve(rhs, x)
+                break
+            part = rhs[:, k : k + self.columns].contiguous()
+            res = torch.empty_like(part)
+            solver.solve(part, res)
+            x[:, k : k + self.columns] = res
+        if direct:
+            return x
+        if out is not None:
+            return out.copy_(x)
+        return x.to(b.dtype)
 
 
 class DenseInverse(SPDSolver):
@@ -104,62 +123,112 @@ class DenseInverse(SPDSolver):
         self._inverse32 = self.inverse.float()
         self.n = dense.shape[0]
 
-    def solve(self, b: torch.Tensor) -> torch.Tensor:
+    def solve(self, b: torch.Tensor, out: torch.Tensor | None = None) -> torch.Tensor:
         inv = self._inverse32 if b.dtype != torch.float64 else self.inverse
         rhs = b.detach().to(inv.device, inv.dtype)
+        direct = out is not None and out.dtype == inv.dtype and out.device == inv.device
+        prev = torch.backends.cuda.matmul.allow_tf32
         if rhs.is_cuda:
-            prev = torch.backends.cuda.matmul.allow_tf32
             torch.backends.cuda.matmul.allow_tf32 = False
-            try:
-                x = inv @ rhs
-            finally:
-                torch.backends.cuda.matmul.allow_tf32 = prev
-        else:
-            x = inv @ rhs
+        try:
+            x = torch.mm(inv, rhs, out=out) if direct else inv @ rhs
+        finally:
+            torch.backends.cuda.matmul.allow_tf32 = prev
+        if direct:
+            return x
+        if out is not None:
+            return out.copy_(x)
         return x.to(b.dtype)
 
 
-class _SolveFn(torch.autograd.Function):
-    @staticmethod
-    def forward(ctx, b: torch.Tensor, solver: SPDSolver) -> torch.Tensor:
-        ctx.solver = solver
-        return solver.solve(b)
+class _Workspace(threading.local):
+    """Per-thread scratch tensors reused across solves.
+
+    The layer's intermediates are several MiB each at batch 32; fresh CPU
+    allocations of that size come back from the allocator as new pages, and
+    the page faults alone cost about as much as the copies themselves.
+    Returned tensors are always fresh; only internal scratch lives here.
+    """
+
+    def __init__(self):
+        self.flat: dict = {}
+
+    def get(self, name: str, shape: tuple, like: torch.Tensor) -> torch.Tensor:
+        numel = math.prod(shape)
+        key = (name, like.dtype, str(like.device))
+        buf = self.flat.get(key)
+        if buf is None or buf.numel() < numel:
+            buf = torch.empty(numel, dtype=like.dtype, device=like.device)
+            self.flat[key] = buf
+        return buf[:numel].view(shape)
+
+
+_SCRATCH = _Workspace()
+
+
+class _TransformSolveFn(torch.autograd.Function):
+    """T (B, V, 3, 3) -> centred vertices (B, V, 3): ``x = A^{-1} N vec(T)`` then mean removal.
+
+    One Function for the whole layer, so that each direction makes exactly the
+    layout copies it needs and autograd keeps nothing but the constants.
+    Samples go through in chunks of ``solver.columns // 3``; within a chunk of
+    b samples the right-hand-side columns are ordered (a, b), a the row of T.
+    Backward: the centring is a symmetric projection and A is symmetric, so
+    ``dT = N^T A^{-1} (g - mean g)``, laid back out like T.
+    """
 
     @staticmethod
-    def backward(ctx, grad: torch.Tensor):
-        return ctx.solver.solve(grad.contiguous()), None
+    def forward(ctx, T, N, Nt, solver):
+        B, V = T.shape[:2]
+        ctx.consts = (Nt, solver)
+        out = torch.empty(B, V, 3, dtype=T.dtype, device=T.device)
+        for s, b in _chunks(B, solver):
+            X = _SCRATCH.get("X", (V, 3, 3, b), T)  # [j, c, a, b]
+            X.copy_(T[s : s + b].permute(1, 3, 2, 0))
+            rhs = torch.mm(N, X.view(3 * V, 3 * b), out=_SCRATCH.get("rhs", (V, 3 * b), T))
+            x = solver.solve(rhs, out=_SCRATCH.get("x", (V, 3 * b), T)).view(V, 3, b)
+            torch.sub(x.permute(2, 0, 1), x.mean(dim=0).t()[:, None], out=out[s : s + b])
+        return out
+
+    @staticmethod
+    def backward(ctx, g):
+        Nt, solver = ctx.consts
+        B, V = g.shape[:2]
+        grad = torch.empty(B, V, 3, 3, dtype=g.dtype, device=g.device)
+        for s, b in _chunks(B, solver):
+            gs = g[s : s + b]
+            G = _SCRATCH.get("rhs", (V, 3, b), g)
+            torch.sub(gs.permute(1, 2, 0), gs.mean(dim=1).t(), out=G)
+            y = solver.solve(G.view(V, 3 * b), out=_SCRATCH.get("x", (V, 3 * b), g))
+            gX = torch.mm(Nt, y, out=_SCRATCH.get("gX", (3 * V, 3 * b), g))  # [j, c, a, b]
+            # Two copies with long inner runs: one four-axis permute to [b, j, a, c]
+            # has an inner axis of 3 and costs about three times as much.
+            jacb = _SCRATCH.get("X", (V, 3, 3, b), g)
+            jacb.copy_(gX.view(V, 3, 3, b).permute(0, 2, 1, 3))
+            grad[s : s + b].view(b, 9 * V).copy_(jacb.view(9 * V, b).t())
+        return grad, None, None, None
 
 
-def spd_solve(b: torch.Tensor, solver: SPDSolver) -> torch.Tensor:
-    """Differentiable ``A^{-1} b``.
+def _chunks(B: int, solver: SPDSolver):
+    step = B if solver.columns is None else max(1, solver.columns // 3)
+    for s in range(0, B, step):
+        yield s, min(step, B - s)
+
+
+def transform_solve(T: torch.Tensor, N: torch.Tensor, Nt: torch.Tensor, solver: SPDSolver) -> torch.Tensor:
+    """Differentiable vertices from per-vertex transforms.
 
     Args:
-        b: (n, k) right-hand sides, float32 or float64.
-        solver: a prefactored :class:`SPDSolver` of A.
+        T: (B, V, 3, 3) transforms, float32 or float64.
+        N: (V, 3V) constant sparse CSR right-hand-side matrix, rows i and
+            columns (j, c): ``b_i[a] = sum_{j,c} N[i, (j,c)] T_j[a, c]``.
+        Nt: ``N`` transposed, in CSR (torch's own backward through a CSR
+            product is slow or missing).
+        solver: a prefactored :class:`SPDSolver` of the V x V system.
     Returns:
-        (n, k) solutions, same dtype as ``b``.
+        (B, V, 3) solutions with their mean over vertices removed, dtype of T.
     """
-    if b.dim() != 2 or b.shape[0] != solver.n:
-        raise ValueError(f"right-hand side must have shape ({solver.n}, k), got {tuple(b.shape)}")
-    with torch.autocast(device_type=b.device.type, enabled=False):
-        return _SolveFn.apply(b, solver)
-
-
-class _SparseMatmulFn(torch.autograd.Function):
-    @staticmethod
-    def forward(ctx, X: torch.Tensor, M: torch.Tensor, Mt: torch.Tensor) -> torch.Tensor:
-        ctx.Mt = Mt
-        return M @ X
-
-    @staticmethod
-    def backward(ctx, grad: torch.Tensor):
-        return ctx.Mt @ grad.contiguous(), None, None
-
-
-def sparse_matmul(M: torch.Tensor, Mt: torch.Tensor, X: torch.Tensor) -> torch.Tensor:
-    """``M @ X`` for a constant sparse CSR ``M`` (m, n), differentiable in dense ``X`` (n, k).
-
-    ``Mt`` is ``M`` transposed, in CSR too: torch's own backward through a CSR
-    product is slow or missing, and a constant matrix needs no gradient.
-    """
-    return _SparseMatmulFn.apply(X, M, Mt)
+    if T.dim() != 4 or T.shape[2:] != (3, 3) or T.shape[1] != solver.n:
+        raise ValueError(f"T must have shape (B, {solver.n}, 3, 3), got {tuple(T.shape)}")
+    with torch.autocast(device_type=T.device.type, enabled=False):
+        return _TransformSolveFn.apply(T, N, Nt, solver)

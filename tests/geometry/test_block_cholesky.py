@@ -1,0 +1,86 @@
+"""The block Cholesky solver against CHOLMOD, and the partition it rests on."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+import torch
+
+from cariface.geometry import DeformationModel, Template
+from cariface.geometry.block_cholesky import BlockCholesky, bisect, vertex_separator
+from cariface.geometry.solve import SparseCholesky, transform_solve
+from tests.conftest import cap_mesh
+
+
+@pytest.fixture(scope="module")
+def system():
+    v, f = cap_mesh(n=30)
+    dm = DeformationModel(Template(v, f), backend="cholmod")
+    return dm, dm._system, v
+
+
+def test_bisect_gives_equal_parts_and_rejects_non_powers_of_two():
+    pts = np.random.default_rng(0).normal(size=(1001, 3))
+    part = bisect(pts, 8)
+    sizes = np.bincount(part)
+    assert len(sizes) == 8 and sizes.max() - sizes.min() <= 1
+    with pytest.raises(ValueError, match="power of two"):
+        bisect(pts, 6)
+
+
+def test_separator_cuts_every_edge_between_patches(system):
+    _, A, v = system
+    part = bisect(v, 8)
+    sep = vertex_separator(sp.csr_matrix(A), part)
+    coo = sp.coo_matrix(A)
+    inner = ~sep[coo.row] & ~sep[coo.col]
+    assert not np.any(part[coo.row][inner] != part[coo.col][inner])
+    assert 0 < sep.sum() < 0.3 * len(v)  # a thin cut, not most of the mesh
+
+
+@pytest.mark.parametrize("patch_size", [40, 110, 10_000])  # 16 patches, 8, and one patch (no separator)
+def test_block_solve_matches_cholmod(system, patch_size):
+    _, A, v = system
+    ref_solver = SparseCholesky(A)
+    solver = BlockCholesky(A, v, patch_size=patch_size)
+    assert solver.num_patches == 2 ** int(round(np.log2(max(1.0, len(v) / patch_size))))
+    b = torch.randn(len(v), 7, dtype=torch.float64, generator=torch.Generator().manual_seed(1))
+    ref = ref_solver.solve(b)
+    x64 = solver.solve(b)
+    assert torch.allclose(x64, ref, rtol=0, atol=1e-10 * ref.abs().max().item())
+    assert torch.allclose(torch.as_tensor(A @ x64.numpy()), b, atol=1e-9)
+    x32 = solver.solve(b.float())
+    assert x32.dtype == torch.float32
+    assert ((x32.double() - ref).norm() / ref.norm()).item() < 1e-5
+    out = torch.full((len(v), 7), float("nan"), dtype=torch.float64)
+    assert solver.solve(b, out=out) is out and torch.allclose(out, ref, atol=1e-10 * ref.abs().max().item())
+
+
+def test_block_solver_rejects_wrong_point_count(system):
+    _, A, v = system
+    with pytest.raises(ValueError, match="rows"):
+        BlockCholesky(A, v[:-1])
+
+
+def test_transform_solve_gradcheck_through_block_solver():
+    v, f = cap_mesh(n=10)
+    dm = DeformationModel(Template(v, f), backend="cholmod")
+    solver = BlockCholesky(dm._system, v, patch_size=25)
+    assert solver.num_patches == 4 and solver.separator_size > 0
+    N, Nt = dm._rhs_matrix(torch.device("cpu"), torch.float64)
+    T = (torch.eye(3, dtype=torch.float64) + 0.1 * torch.randn(2, len(v), 3, 3, dtype=torch.float64)).requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda T: transform_solve(T, N, Nt, solver), (T,), eps=1e-6, atol=1e-6)
+
+
+def test_all_backends_reconstruct_the_same_mesh(cap_template):
+    torch.manual_seed(3)
+    models = {b: DeformationModel(cap_template, backend=b) for b in ("sparse", "cholmod", "dense")}
+    dr = models["sparse"].identity_dr(3, torch.float64) + 0.05 * torch.randn(3, cap_template.num_vertices, 9, dtype=torch.float64)
+    out = {b: m.decode(dr) for b, m in models.items()}
+    assert isinstance(models["sparse"].solver("cpu"), BlockCholesky)
+    assert torch.allclose(out["sparse"], out["cholmod"], atol=1e-10)
+    assert torch.allclose(out["sparse"], out["dense"], atol=1e-10)
+    # float32 agrees with float64 to the float32 solve's accuracy on every backend
+    for b, m in models.items():
+        assert torch.allclose(m.decode(dr.float()).double(), out["cholmod"], atol=2e-5), b
