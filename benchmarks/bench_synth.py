@@ -1,9 +1,9 @@
 """Synthetic-world throughput: samples per second at 224 px, 1 and 2 workers, and per-stage costs.
 
-    python benchmarks/bench_synth.py [--num 256] [--size 224]
+    python benchmarks/bench_synth.py [--num 768] [--size 224]
 
-Prints the rate of ``generate_dataset`` end to end (worker start-up included,
-and the steady rate without it), its ratio to the goal of 100 samples/s on 2
+Prints the rate of ``generate_dataset`` end to end (worker start-up included)
+and its steady rate (first and last chunk left out), its ratio to the goal of 100 samples/s on 2
 cores, and an in-process breakdown of one chunk (shape decode, labels, paint,
 render, finish, PNG + npy writes).
 """
@@ -70,30 +70,38 @@ def stage_breakdown(size: int, n: int = 64) -> dict:
             (out / sub).mkdir()
         a = time.perf_counter()
         for s in samples:
-            ds.write_sample(out, s, 1)
-        t["write (png level 1 + npy + json)"] = (time.perf_counter() - a) / len(samples)
+            ds.write_sample(out, s, settings)
+        t[f"write ({settings['image_format']} + npy + json)"] = (time.perf_counter() - a) / len(samples)
     t["_setup_s"] = setup
     return t
 
 
 def end_to_end(num: int, size: int, workers: int) -> tuple[float, float]:
-    """(samples/s including start-up, samples/s after the first chunk)."""
-    from cariface.synth import generate_dataset
+    """(samples/s including start-up, steady samples/s).
 
+    Steady: the rate between the commit of the first chunk and the start of
+    the last one (a chunk is ``batch_size`` samples); the head is worker
+    start-up, and in the tail the last chunk may run with the other worker idle.
+    """
+    from cariface.synth import generate_dataset
+    from cariface.synth.world import DEFAULT_SETTINGS
+
+    batch = int(DEFAULT_SETTINGS["batch_size"])
+    if num < 4 * batch:
+        raise SystemExit(f"--num must be at least {4 * batch} (four chunks) for a steady rate")
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "ds"
         t0 = time.perf_counter()
         generate_dataset(out, num, seed=0, progress=False, image_size=size, workers=workers)
         total = time.perf_counter() - t0
         stamps = sorted(p.stat().st_mtime for p in (out / "meta").iterdir())
-    k = min(64, num // 4)
-    steady = (len(stamps) - k) / max(stamps[-1] - stamps[k - 1], 1e-9)
-    return num / total, steady
+    a, b = stamps[batch - 1], stamps[num - batch - 1]
+    return num / total, (num - 2 * batch) / max(b - a, 1e-9)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--num", type=int, default=256)
+    ap.add_argument("--num", type=int, default=768)
     ap.add_argument("--size", type=int, default=224)
     ap.add_argument("--skip-stages", action="store_true")
     a = ap.parse_args()

@@ -51,7 +51,7 @@ def test_sample_files(dataset, toy_model):
 
     V = toy_model.num_vertices
     for stem in ("000000", "000007"):
-        img = cv2.imread(str(dataset / "images" / f"{stem}.png"))
+        img = cv2.imread(str(dataset / "images" / f"{stem}.jpg"))
         assert img.shape == (64, 64, 3)
         lm = np.load(dataset / "landmarks" / f"{stem}.npy")
         assert lm.shape == (68, 2) and lm.dtype == np.float64 and np.isfinite(lm).all()
@@ -90,12 +90,12 @@ def test_resume_recreates_only_the_missing_sample(tmp_path, toy_model):
 
     write_lists(out, 6, 1, merge_settings(SMALL))
     listed = _lines(out / "train_images.txt") + _lines(out / "test_images.txt")
-    assert "images/000004.png" not in listed and len(listed) == 5
+    assert "images/000004.jpg" not in listed and len(listed) == 5
     before = {p.name: p.stat().st_mtime_ns for p in (out / "images").iterdir()}
     generate_dataset(out, 6, seed=1, progress=False, face_model=toy_model, **SMALL)
     after = {p.name: p.stat().st_mtime_ns for p in (out / "images").iterdir()}
     changed = [k for k in after if after[k] != before.get(k)]
-    assert changed == ["000004.png"]
+    assert changed == ["000004.jpg"]
     np.testing.assert_array_equal(np.load(out / "landmarks" / "000004.npy"), ref)
     assert len(_lines(out / "train_images.txt")) + len(_lines(out / "test_images.txt")) == 6
     with pytest.raises(ValueError, match="other settings"):
@@ -167,3 +167,19 @@ def test_ensure_dataset_with_a_named_face_model(tmp_path, toy_npz):
     a = ensure_dataset(settings, cache_root=tmp_path, progress=False)
     assert json.loads((a / "dataset.json").read_text())["settings"]["face_model"] == str(toy_npz)
     assert ensure_dataset(settings, cache_root=tmp_path, progress=False) == a
+
+
+def test_png_format_is_lossless_and_listed(tmp_path, toy_model):
+    import cv2
+
+    from cariface.synth.world import SynthWorld
+
+    out = tmp_path / "png"
+    generate_dataset(out, 2, seed=5, progress=False, face_model=toy_model, image_format="png", **SMALL)
+    listed = _lines(out / "train_images.txt") + _lines(out / "test_images.txt")
+    assert sorted(listed) == ["images/000000.png", "images/000001.png"]
+    world = SynthWorld(merge_settings({**SMALL, "image_format": "png"}), 5, toy_model)
+    ref = world.make([0, 1])[0].image
+    np.testing.assert_array_equal(cv2.imread(str(out / "images" / "000000.png"))[..., ::-1], ref)
+    with pytest.raises(ValueError, match="image_format"):
+        merge_settings({"image_format": "gif"})

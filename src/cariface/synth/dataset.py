@@ -3,15 +3,15 @@
     DIR/dataset.json                      settings, counts, versions ("complete": true at the end)
     DIR/train_images.txt train_landmarks.txt train_vertex.txt   (paths relative to DIR)
     DIR/test_images.txt  test_landmarks.txt  test_vertex.txt
-    DIR/images/NNNNNN.png                 RGB
+    DIR/images/NNNNNN.jpg                 RGB (JPEG quality 95 like the release; .png with image_format=png)
     DIR/landmarks/NNNNNN.npy              (68, 2) float64 crop pixels
     DIR/vertices/NNNNNN.npy               (3, V) float64 canonical frame, zero mean
     DIR/meta/NNNNNN.json                  pose, yaw/pitch/roll, domain, look, split, ...
     DIR/template/                         cariface.geometry.template.write_template_folder
 
-Resumable: every file of a sample is written atomically (temp file + os.replace)
-and the meta json goes last, as the sample's commit marker; a re-run skips
-samples whose meta exists. The list files are rewritten at the end (atomically)
+Resumable: a sample's meta json is written last and atomically (temp file +
+os.replace), as the sample's commit marker; a re-run skips samples whose meta
+exists and rewrites the others whole. The list files are rewritten at the end (atomically)
 from the committed samples only.
 """
 
@@ -26,6 +26,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import torch
 
 from cariface.utils.files import atomic_write_bytes
 
@@ -50,22 +51,33 @@ def _npy_bytes(a: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
-def write_sample(out: Path, sample, png_compression: int = 1) -> None:
+def image_name(index: int, settings: dict) -> str:
+    """Path of sample ``index``'s image relative to the dataset folder."""
+    return f"images/{sample_name(index)}.{settings['image_format']}"
+
+
+def write_sample(out: Path, sample, settings: dict) -> None:
     """Write one sample's four files, the meta json last.
 
     Args:
         out: dataset folder (its subfolders exist).
         sample: a :class:`cariface.synth.world.Sample`.
-        png_compression: 0-9, cv2's IMWRITE_PNG_COMPRESSION (low is fast).
+        settings: merged settings (``image_format``, ``jpeg_quality``, ``png_compression``).
     """
     name = sample_name(sample.index)
-    ok, png = cv2.imencode(".png", cv2.cvtColor(sample.image, cv2.COLOR_RGB2BGR),
-                           [cv2.IMWRITE_PNG_COMPRESSION, int(png_compression)])
+    if settings["image_format"] == "jpg":
+        params = [cv2.IMWRITE_JPEG_QUALITY, int(settings["jpeg_quality"])]
+    else:
+        params = [cv2.IMWRITE_PNG_COMPRESSION, int(settings["png_compression"])]
+    ok, data = cv2.imencode(f".{settings['image_format']}", cv2.cvtColor(sample.image, cv2.COLOR_RGB2BGR), params)
     if not ok:
-        raise RuntimeError(f"PNG encoding failed for sample {name}")
-    atomic_write_bytes(out / "images" / f"{name}.png", png.tobytes())
-    atomic_write_bytes(out / "landmarks" / f"{name}.npy", _npy_bytes(np.ascontiguousarray(sample.landmarks, dtype=np.float64)))
-    atomic_write_bytes(out / "vertices" / f"{name}.npy", _npy_bytes(np.ascontiguousarray(sample.vertices.T, dtype=np.float64)))
+        raise RuntimeError(f"{settings['image_format']} encoding failed for sample {name}")
+    # The data files are written in place and the meta json atomically, last: a
+    # sample without its meta is neither listed nor kept (a resume rewrites it),
+    # so a half-written data file is never seen, and three temp-file renames are saved.
+    (out / image_name(sample.index, settings)).write_bytes(data.tobytes())
+    (out / "landmarks" / f"{name}.npy").write_bytes(_npy_bytes(np.ascontiguousarray(sample.landmarks, dtype=np.float64)))
+    (out / "vertices" / f"{name}.npy").write_bytes(_npy_bytes(np.ascontiguousarray(sample.vertices.T, dtype=np.float64)))
     atomic_write_bytes(out / "meta" / f"{name}.json", json.dumps(sample.meta, indent=1).encode())
 
 
@@ -80,6 +92,10 @@ _OUT: Path | None = None
 
 def _init_worker(settings: dict, seed: int, out: str, face_model) -> None:
     global _WORLD, _OUT
+    # One worker per core: intra-op thread pools in each worker would only
+    # contend with the other workers for the same cores.
+    torch.set_num_threads(1)
+    cv2.setNumThreads(1)
     _WORLD = SynthWorld(settings, seed, face_model)
     _OUT = Path(out)
 
@@ -103,10 +119,9 @@ def _run_chunk_in_process(world: SynthWorld, out: Path, indices: list[int], batc
     want = set(indices)
     # decode the whole fixed chunk (same numbers as a fresh run), write the missing ones
     samples = world.make(full) if len(full) != len(indices) else world.make(indices)
-    level = int(world.settings["png_compression"])
     for s in samples:
         if s.index in want:
-            write_sample(out, s, level)
+            write_sample(out, s, world.settings)
     return len(indices)
 
 
@@ -125,7 +140,7 @@ def write_lists(out: Path, num_samples: int, seed: int, settings: dict) -> dict:
         if not (out / "meta" / f"{name}.json").is_file():
             continue
         split, domain = assignment(i, seed, settings)
-        lines[split][0].append(f"images/{name}.png")
+        lines[split][0].append(image_name(i, settings))
         lines[split][1].append(f"landmarks/{name}.npy")
         lines[split][2].append(f"vertices/{name}.npy")
         counts[f"{split}_{domain}"] += 1

@@ -107,6 +107,24 @@ def _strands(rng: np.random.Generator, size: int) -> np.ndarray:
     return cv2.resize(small, (size, size), interpolation=cv2.INTER_LINEAR)
 
 
+def _box(points: np.ndarray, margin: float, size: int) -> tuple[slice, slice, np.ndarray]:
+    """Rows, columns and origin (x, y) of the box around ``points`` (N, 2) grown by ``margin`` pixels.
+
+    The paint map's soft layers (blush, beard, hair) are blurred and blended
+    inside such boxes only: outside them the layers are exactly zero, so the
+    result is the same as working on the whole map, at a fraction of the cost.
+    """
+    lo = np.floor(points.min(0) - margin).astype(int).clip(0, size)
+    hi = np.ceil(points.max(0) + margin + 1).astype(int).clip(0, size)
+    return slice(lo[1], hi[1]), slice(lo[0], hi[0]), lo.astype(np.float64)
+
+
+def _blend(img: np.ndarray, rows: slice, cols: slice, alpha: np.ndarray, color) -> None:
+    """img[rows, cols] <- img (1 - alpha) + color alpha, in place (truncated to uint8)."""
+    sub = img[rows, cols]
+    sub[:] = sub + (color - sub.astype(np.float32)) * alpha
+
+
 @dataclass
 class Look:
     """One sample's look: the style name plus the colours of its face and head."""
@@ -156,42 +174,51 @@ def paint_map(layout: PaintLayout, look: Look, rng: np.random.Generator) -> np.n
     lm = layout.landmarks
     iod = layout.iod
     skin = look.skin
-    base = np.empty((S, S, 3), np.float32)
-    base[:] = skin
-    base *= 1.0 + 0.06 * _smooth_noise(rng, (S, S), 5)[..., None]
-    img = np.clip(base, 0, 255).astype(np.uint8)
+    # skin with a low-frequency shade: the colour field is smooth, so scaling the
+    # 5 x 5 noise grid before the (linear) interpolation equals scaling after it
+    grid = rng.uniform(-1, 1, (5, 5, 1)).astype(np.float32)
+    small = np.asarray(skin, np.float32)[None, None] * (1.0 + 0.06 * grid)
+    img = cv2.resize(np.clip(small + 0.5, 0, 255).astype(np.uint8), (S, S), interpolation=cv2.INTER_CUBIC)
 
     # blush: soft reddish discs on the cheeks
     if rng.uniform() < 0.7:
-        layer = np.zeros((S, S), np.uint8)
-        for a, b in ((2, 31), (14, 35)):
-            c = 0.55 * lm[a] + 0.45 * lm[b] + np.array([0, -0.1 * iod])
-            _ellipse(layer, c, (0.28 * iod, 0.2 * iod), 0, 255)
-        layer = cv2.GaussianBlur(layer, (0, 0), 0.12 * iod).astype(np.float32)[..., None] / 255.0
-        tint = np.array([210, 90, 90], np.float32)
-        alpha = rng.uniform(0.1, 0.35) * layer
-        img = (img * (1 - alpha) + tint * alpha).astype(np.uint8)
+        centres = np.stack([0.55 * lm[a] + 0.45 * lm[b] + np.array([0, -0.1 * iod]) for a, b in ((2, 31), (14, 35))])
+        sigma = 0.12 * iod
+        rows, cols, o = _box(centres, 0.3 * iod + 4 * sigma + 2, S)
+        h, w = rows.stop - rows.start, cols.stop - cols.start
+        # a wide blur of a smooth disc: done at a quarter of the resolution and scaled up
+        f = 4.0
+        layer = np.zeros((int(np.ceil(h / f)), int(np.ceil(w / f))), np.uint8)
+        for c in centres:
+            _ellipse(layer, (c - o) / f, (0.28 * iod / f, 0.2 * iod / f), 0, 255)
+        layer = cv2.GaussianBlur(layer, (0, 0), sigma / f).astype(np.float32)
+        layer = cv2.resize(layer, (w, h), interpolation=cv2.INTER_LINEAR)[..., None] / 255.0
+        _blend(img, rows, cols, rng.uniform(0.1, 0.35) * layer, np.array([210, 90, 90], np.float32))
 
     hair = tuple(float(x) for x in look.hair)
     strands = _strands(rng, S)
     # beard / stubble under the mouth and along the jaw
     if look.beard != "none":
-        mask = np.zeros((S, S), np.uint8)
         jaw = lm[2:15].copy()
         jaw[:, 1] += 0.08 * iod
         mouth_low = lm[[54, 55, 56, 57, 58, 59, 48]]
-        _poly(mask, np.concatenate([jaw, mouth_low + np.array([0, 0.05 * iod])[None]]), 255)
+        polys = [np.concatenate([jaw, mouth_low + np.array([0, 0.05 * iod])[None]])]
         if rng.uniform() < 0.6:  # moustache
             top = lm[[31, 32, 33, 34, 35]] + np.array([0, 0.05 * iod])
             lip = lm[[54, 53, 52, 51, 50, 49, 48]] - np.array([0, 0.02 * iod])
-            _poly(mask, np.concatenate([top, lip]), 255)
-        mask = cv2.GaussianBlur(mask, (0, 0), 0.04 * iod).astype(np.float32) / 255.0
+            polys.append(np.concatenate([top, lip]))
+        sigma = 0.04 * iod
+        rows, cols, o = _box(np.concatenate(polys), 4 * sigma + 2, S)
+        mask = np.zeros((rows.stop - rows.start, cols.stop - cols.start), np.uint8)
+        for poly in polys:
+            _poly(mask, poly - o, 255)
+        mask = cv2.GaussianBlur(mask, (0, 0), sigma).astype(np.float32) / 255.0
         if look.beard == "stubble":
-            speck = (rng.uniform(0, 1, (S, S)) > 0.55).astype(np.float32)
+            speck = (rng.uniform(0, 1, (S, S))[rows, cols] > 0.55).astype(np.float32)
             alpha = mask * speck * rng.uniform(0.25, 0.5)
         else:
-            alpha = mask * np.clip(0.85 + 0.2 * strands, 0, 1)
-        img = (img * (1 - alpha[..., None]) + np.array(hair, np.float32) * alpha[..., None]).astype(np.uint8)
+            alpha = mask * np.clip(0.85 + 0.2 * strands[rows, cols], 0, 1)
+        _blend(img, rows, cols, alpha[..., None], np.array(hair, np.float32))
 
     # lips and mouth
     lip = skin * np.array([0.85, 0.55, 0.55]) * rng.uniform(0.8, 1.05)
@@ -203,11 +230,13 @@ def paint_map(layout: PaintLayout, look: Look, rng: np.random.Generator) -> np.n
     grown = centre + (inner - centre) * 1.25
     _poly(img, grown, (60, 20, 25))
     if rng.uniform() < 0.45:  # teeth along the upper inner lip, only inside the mouth opening
-        mouth = np.zeros((S, S), np.uint8)
-        _poly(mouth, grown, 255)
-        layer = img.copy()
-        _line(layer, lm[[60, 61, 62, 63, 64]] + np.array([0, 0.03 * iod]), (235, 230, 215), 0.08 * iod)
-        img[mouth > 0] = layer[mouth > 0]
+        rows, cols, o = _box(grown, 2, S)
+        sub = img[rows, cols]
+        mouth = np.zeros(sub.shape[:2], np.uint8)
+        _poly(mouth, grown - o, 255)
+        layer = sub.copy()
+        _line(layer, lm[[60, 61, 62, 63, 64]] + np.array([0, 0.03 * iod]) - o, (235, 230, 215), 0.08 * iod)
+        sub[mouth > 0] = layer[mouth > 0]
     _line(img, lm[[60, 61, 62, 63, 64]], (50, 20, 20), 0.025 * iod)
     _line(img, lm[[48, 49, 50, 51, 52, 53, 54]], tuple(float(x) * 0.7 for x in np.clip(lip, 0, 255)), 0.02 * iod)
 
@@ -270,11 +299,13 @@ def paint_map(layout: PaintLayout, look: Look, rng: np.random.Generator) -> np.n
             y += rng.uniform(-0.15, 0.15) * iod * np.exp(-((u - layout.centre_u - rng.uniform(-0.3, 0.3) * half) ** 2) / (0.05 * half) ** 2)
         y = np.minimum(y, np.maximum(y_front, y))
         poly = np.concatenate([np.stack([u, y], 1), [[S, 0], [0, 0]]])
-        mask = np.zeros((S, S), np.uint8)
-        _poly(mask, poly, 255)
-        mask = cv2.GaussianBlur(mask, (0, 0), 0.02 * iod).astype(np.float32)[..., None] / 255.0
-        col = np.array(hair, np.float32)[None, None] * (1.0 + 0.25 * strands[..., None])
-        img = (img * (1 - mask) + np.clip(col, 0, 255) * mask).astype(np.uint8)
+        sigma = 0.02 * iod
+        rows, cols, o = _box(poly, 4 * sigma + 2, S)
+        mask = np.zeros((rows.stop - rows.start, cols.stop - cols.start), np.uint8)
+        _poly(mask, poly - o, 255)
+        mask = cv2.GaussianBlur(mask, (0, 0), sigma).astype(np.float32)[..., None] / 255.0
+        col = np.array(hair, np.float32)[None, None] * (1.0 + 0.25 * strands[rows, cols, None])
+        _blend(img, rows, cols, mask, np.clip(col, 0, 255))
     return img
 
 
@@ -306,29 +337,28 @@ def background(rng: np.random.Generator, size: tuple[int, int], look: str) -> np
     W, H = size
     if look == "ink":
         paper = rng.uniform(225, 252) * np.array([1.0, rng.uniform(0.96, 1.0), rng.uniform(0.88, 1.0)])
-        img = np.empty((H, W, 3), np.float32)
-        img[:] = paper
-        img += rng.normal(0, 3, (H, W, 1)).astype(np.float32)
+        img = paper.astype(np.float32) + 3.0 * rng.standard_normal((H, W, 1), dtype=np.float32)
         return np.clip(img, 0, 255).astype(np.uint8)
     kind = rng.choice(["solid", "white", "linear", "radial", "noise", "clutter", "text"],
                       p=[0.18, 0.12, 0.18, 0.14, 0.14, 0.14, 0.10])
-    c1, c2 = rng.uniform(0, 255, 3), rng.uniform(0, 255, 3)
-    yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
+    c1, c2 = rng.uniform(0, 255, 3).astype(np.float32), rng.uniform(0, 255, 3).astype(np.float32)
+    yy = np.arange(H, dtype=np.float32)[:, None]
+    xx = np.arange(W, dtype=np.float32)[None]
     if kind == "white":
         img = np.full((H, W, 3), rng.uniform(235, 255), np.float32)
     elif kind == "solid":
-        img = np.broadcast_to(c1.astype(np.float32), (H, W, 3)).copy()
+        img = np.broadcast_to(c1, (H, W, 3)).copy()
     elif kind == "linear":
         a = rng.uniform(0, 2 * np.pi)
-        t = (np.cos(a) * xx / W + np.sin(a) * yy / H)
+        t = np.float32(np.cos(a) / W) * xx + np.float32(np.sin(a) / H) * yy
         t = (t - t.min()) / max(float(np.ptp(t)), 1e-6)
-        img = c1[None, None] * (1 - t[..., None]) + c2[None, None] * t[..., None]
+        img = c1 + (c2 - c1) * t[..., None]
     elif kind == "radial":
         cx, cy = rng.uniform(0.2, 0.8) * W, rng.uniform(0.2, 0.8) * H
-        t = np.clip(np.hypot(xx - cx, yy - cy) / (0.8 * max(W, H)), 0, 1)
-        img = c1[None, None] * (1 - t[..., None]) + c2[None, None] * t[..., None]
+        t = np.clip(np.hypot(xx - np.float32(cx), yy - np.float32(cy)) / np.float32(0.8 * max(W, H)), 0, 1)
+        img = c1 + (c2 - c1) * t[..., None]
     else:
-        img = np.broadcast_to(c1.astype(np.float32), (H, W, 3)).copy()
+        img = np.broadcast_to(c1, (H, W, 3)).copy()
         if kind == "noise":
             n = _smooth_noise(rng, (H, W), int(rng.integers(3, 12)), 3)
             img = img + 80 * n
@@ -414,17 +444,23 @@ def head_extras(img: np.ndarray, rng: np.random.Generator, vertices: np.ndarray,
 
 
 # --------------------------------------------------------------- finishing
+_K3 = np.ones((3, 3), np.uint8)
+
+
+def _silhouette(mask: np.ndarray) -> np.ndarray:
+    """Outline of the coverage mask (H, W) uint8 -> (H, W) float32 in [0, 1]."""
+    return cv2.morphologyEx(mask, cv2.MORPH_GRADIENT, _K3).astype(np.float32) / 255.0
+
+
 def _edges(aux: np.ndarray, mask: np.ndarray, luma_thr: float, nz_thr: float) -> np.ndarray:
     """Line mask (H, W) float32 in [0, 1]: silhouette, feature boundaries, creases."""
-    k = np.ones((3, 3), np.uint8)
-    sil = cv2.morphologyEx(mask, cv2.MORPH_GRADIENT, k).astype(np.float32) / 255.0
-    luma = aux[..., 2].astype(np.float32)
-    nz = aux[..., 1].astype(np.float32)
+    luma = np.ascontiguousarray(aux[..., 2])  # uint8; Sobel writes float32 directly
+    nz = np.ascontiguousarray(aux[..., 1])
     gl = np.abs(cv2.Sobel(luma, cv2.CV_32F, 1, 0, ksize=3)) + np.abs(cv2.Sobel(luma, cv2.CV_32F, 0, 1, ksize=3))
     gn = np.abs(cv2.Sobel(nz, cv2.CV_32F, 1, 0, ksize=3)) + np.abs(cv2.Sobel(nz, cv2.CV_32F, 0, 1, ksize=3))
-    inside = cv2.erode(mask, k).astype(np.float32) / 255.0
+    inside = cv2.erode(mask, _K3).astype(np.float32) / 255.0
     lines = np.maximum(np.clip((gl - luma_thr) / luma_thr, 0, 1), np.clip((gn - nz_thr) / nz_thr, 0, 1)) * inside
-    return np.maximum(sil, lines)
+    return np.maximum(_silhouette(mask), lines)
 
 
 def finish(color: np.ndarray, aux: np.ndarray, bg: np.ndarray, look: Look, rng: np.random.Generator) -> np.ndarray:
@@ -441,9 +477,10 @@ def finish(color: np.ndarray, aux: np.ndarray, bg: np.ndarray, look: Look, rng: 
     """
     H, W = bg.shape[:2]
     px = W / 224.0
-    mask = color[..., 3]
-    alpha = cv2.GaussianBlur(mask, (3, 3), 0.6).astype(np.float32)[..., None] / 255.0
-    rgb = color[..., :3].astype(np.float32)
+    mask = np.ascontiguousarray(color[..., 3])
+    cover = cv2.GaussianBlur(mask, (3, 3), 0.6).astype(np.float32) * np.float32(1.0 / 255.0)  # (H, W)
+    alpha = cover[..., None]
+    rgb = cv2.cvtColor(color, cv2.COLOR_RGBA2RGB).astype(np.float32)
     name = look.name
     if name == "ink":
         lum = rgb[..., 0] / 255.0
@@ -452,43 +489,51 @@ def finish(color: np.ndarray, aux: np.ndarray, bg: np.ndarray, look: Look, rng: 
         # paint much darker than the skin (hair, brows, pupils, lip line) is inked; skin itself never is
         skin_luma = float(np.dot(look.skin, [0.299, 0.587, 0.114]))
         dark_paint = np.clip((0.6 * skin_luma - aux[..., 2].astype(np.float32)) / (0.3 * skin_luma + 1.0), 0, 1)
-        yy, xx = np.mgrid[0:H, 0:W]
+        xx = np.arange(W, dtype=np.float32)[None]
+        yy = np.arange(H, dtype=np.float32)[:, None]
         period = max(3.0, rng.uniform(3, 6) * px)
         a = rng.uniform(0.5, 1.1)
-        hatch1 = (((xx * np.cos(a) + yy * np.sin(a)) % period) < 0.45 * period).astype(np.float32)
-        hatch2 = (((xx * np.cos(a + 1.4) + yy * np.sin(a + 1.4)) % period) < 0.45 * period).astype(np.float32)
+        hatch1 = ((xx * np.cos(a) + yy * np.sin(a)) % period) < 0.45 * period
+        hatch2 = ((xx * np.cos(a + 1.4) + yy * np.sin(a + 1.4)) % period) < 0.45 * period
         tone = np.zeros((H, W), np.float32)
-        tone += hatch1 * (lum < rng.uniform(0.45, 0.6))
-        tone += hatch2 * (lum < rng.uniform(0.25, 0.35))
+        tone += hatch1 & (lum < rng.uniform(0.45, 0.6))
+        tone += hatch2 & (lum < rng.uniform(0.25, 0.35))
         ink = np.clip(np.maximum(lines, np.maximum(0.8 * dark_paint, 0.55 * np.clip(tone, 0, 1))), 0, 1)
         ink *= mask.astype(np.float32) / 255.0
-        ink = np.maximum(ink, _edges(aux, mask, 1e9, 1e9))  # keep the silhouette
+        ink = np.maximum(ink, _silhouette(mask))
         ink_col = np.array([rng.uniform(0, 40), rng.uniform(0, 35), rng.uniform(0, 50)], np.float32)
-        # the face hides what the background has behind it (neck lines): clean paper under it
+        # the face hides what the background has behind it (neck lines): clean paper under it;
+        # the paper colour is the median of every third pixel (the same to a grey level)
         paper = bg.astype(np.float32)
-        clean = np.median(paper.reshape(-1, 3), axis=0)
-        paper = paper * (1 - alpha) + clean * alpha
-        out = paper * (1 - ink[..., None]) + ink_col * ink[..., None]
+        clean = np.median(paper[::3, ::3].reshape(-1, 3), axis=0)
+        paper += (clean - paper) * alpha
+        out = paper + (ink_col - paper) * ink[..., None]
         if rng.uniform() < 0.5:
             out = cv2.GaussianBlur(out, (0, 0), 0.5)
         return np.clip(out, 0, 255).astype(np.uint8)
-    out = bg.astype(np.float32) * (1 - alpha) + rgb * alpha
+    out = cv2.blendLinear(rgb, bg.astype(np.float32), cover, 1.0 - cover)
     if name == "cel":
         lines = _edges(aux, mask, 80.0, 100.0)
         if px > 1.5:
             lines = cv2.dilate(lines, np.ones((2, 2), np.uint8))
         line_col = np.array(rng.uniform(0, 50, 3), np.float32)
-        out = out * (1 - lines[..., None]) + line_col * lines[..., None]
+        out += (line_col - out) * lines[..., None]
     elif name == "painted":
         if rng.uniform() < 0.3:
-            lines = _edges(aux, mask, 1e9, 1e9) * rng.uniform(0.4, 0.9)
-            out = out * (1 - lines[..., None]) + 30 * lines[..., None]
+            lines = _silhouette(mask) * rng.uniform(0.4, 0.9)
+            out += (30.0 - out) * lines[..., None]
         out = cv2.GaussianBlur(out, (0, 0), rng.uniform(0.3, 0.9) * px)
         # painterly saturation boost
-        grey = out.mean(axis=2, keepdims=True)
-        out = grey + (out - grey) * rng.uniform(1.0, 1.35)
+        grey = cv2.transform(out, np.full((1, 3), 1.0 / 3.0, np.float32))[..., None]  # channel mean
+        out = grey + (out - grey) * np.float32(rng.uniform(1.0, 1.35))
     else:  # photo
         out = cv2.GaussianBlur(out, (0, 0), rng.uniform(0.4, 1.1) * px)
-        out = out * rng.uniform(0.9, 1.1, 3)[None, None] + rng.uniform(-15, 15)
-        out = out + rng.normal(0, rng.uniform(1, 5), out.shape).astype(np.float32)
+        out = out * rng.uniform(0.9, 1.1, 3)[None, None].astype(np.float32) + np.float32(rng.uniform(-15, 15))
+        # sensor noise from OpenCV's generator (several times faster than numpy's),
+        # seeded from the sample's own stream so the image stays a function of the seed
+        noise = np.empty_like(out)
+        cv2.setRNGSeed(int(rng.integers(2**31)))
+        sd = float(rng.uniform(1, 5))
+        cv2.randn(noise, (0.0, 0.0, 0.0), (sd, sd, sd))  # per-channel scalars: one value would only reach red
+        out += noise
     return np.clip(out, 0, 255).astype(np.uint8)

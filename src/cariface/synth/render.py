@@ -176,11 +176,12 @@ class RenderMesh:
             a, b = loop, np.roll(loop, -1)
             extra.append(np.stack([b, a, np.full_like(a, c)], axis=1))
         self.faces = np.concatenate([faces] + extra).astype(np.int32) if extra else faces.astype(np.int32)
+        self._face_columns = tuple(np.ascontiguousarray(self.faces[:, k]) for k in range(3))
         n_all = self.num_vertices + len(self.caps)
         rows = np.repeat(np.arange(len(self.faces)), 3)
         # vertex-face incidence: vertex normals = incidence @ face normals (area weighted)
         self._incidence = sp.csr_matrix(
-            (np.ones(rows.size), (self.faces.ravel(), rows)), shape=(n_all, len(self.faces))
+            (np.ones(rows.size, dtype=np.float32), (self.faces.ravel(), rows)), shape=(n_all, len(self.faces))
         )
         self._cap_mean = None
         if self.caps:
@@ -197,10 +198,15 @@ class RenderMesh:
 
     def vertex_normals(self, points: np.ndarray) -> np.ndarray:
         """Unit area-weighted vertex normals, (V + caps, 3) points -> (V + caps, 3)."""
-        p = points[self.faces]
-        fn = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+        # float32 is ample for shading and the contour test; one coordinate at a
+        # time, the gathers read contiguous rows
+        x, y, z = np.ascontiguousarray(np.asarray(points, dtype=np.float32).T)
+        f0, f1, f2 = self._face_columns
+        ux, uy, uz = x[f1] - x[f0], y[f1] - y[f0], z[f1] - z[f0]
+        wx, wy, wz = x[f2] - x[f0], y[f2] - y[f0], z[f2] - z[f0]
+        fn = np.stack([uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx], axis=1)
         vn = self._incidence @ fn
-        return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)
+        return vn / np.maximum(np.sqrt((vn * vn).sum(axis=1, keepdims=True)), 1e-12)
 
 
 def project_points(points: np.ndarray, pose: np.ndarray, rotation: np.ndarray | None = None

@@ -145,6 +145,7 @@ class ShapeParams:
         }
 
 
+_SUB_BATCH = 16  # shapes per DR assembly and solve in decode
 _SYM_IDX = ((0, 1, 2), (1, 3, 4), (2, 4, 5))  # full (i, j) -> sym layout [xx, xy, xz, yy, yz, zz]
 _UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 
@@ -171,10 +172,12 @@ def _sym_expm(L: np.ndarray, order: int = 6) -> np.ndarray:
     X = 0.5 * L
     S = X / order
     for k in range(order - 1, 0, -1):
-        S[[0, 3, 5]] += 1.0  # S <- I + X S / k, Horner
+        for d in (0, 3, 5):  # S <- I + X S / k, Horner
+            S[d] += 1.0
         S = _sym_mul(X, S)
         S /= k
-    S[[0, 3, 5]] += 1.0
+    for d in (0, 3, 5):
+        S[d] += 1.0
     return _sym_mul(S, S)
 
 
@@ -250,16 +253,22 @@ class ShapeSampler:
             [_REGION_STYLE[n if n in _REGION_STYLE else n.rsplit("_", 1)[0]][1] for n in REGION_NAMES]
         )
         self._verts = torch.as_tensor(np.asarray(self.template.vertices, dtype=np.float64))
-        self._verts_np = self._verts.numpy()
-        self._w_np = self._w.numpy()
-        self._side_np = self._side.numpy()
-        self._style_dir_np = self._style_dir.numpy()
+        # The per-batch DR assembly runs in float32: it is memory bound on
+        # (6, B, V) arrays, and float32 halves the traffic; the solve keeps
+        # the result to about 1e-7 of the face size.
+        self._verts_np = self._verts.numpy().astype(np.float32)
+        self._verts_cols = np.ascontiguousarray(self._verts_np.T)  # (3, V)
+        self._w_np = self._w.numpy().astype(np.float32)
+        self._side_np = self._side.numpy().astype(np.float32)
+        self._style_dir_np = self._style_dir.numpy().astype(np.float32)
         faces = np.asarray(self.template.faces, dtype=np.int64)
         self._faces = torch.as_tensor(faces)
         self._ref_normals = self._face_normals(self._verts[None])[0]
-        self._ref_normals_np = self._ref_normals.numpy()
+        self._ref_normals_np = self._ref_normals.numpy().astype(np.float32)
+        self._face_columns = tuple(np.ascontiguousarray(faces[:, k]) for k in range(3))
         self._front = np.nonzero(self._vertex_normal_z() > 0.2)[0]
         self._basis_r = self._basis_L = None
+        self._basis32 = None
         if encode == "basis":
             self._load_or_encode_basis(basis_cache)
 
@@ -364,23 +373,26 @@ class ShapeSampler:
         3x3 tensor ops for a few hundred thousand vertices.
         """
         B, V = len(params), self.template.num_vertices
-        coef = np.stack([np.concatenate([p.id_coef, p.exp_coef]) for p in params])  # (B, K)
-        strength = np.array([p.strength for p in params])
+        f32 = np.float32
+        coef = np.stack([np.concatenate([p.id_coef, p.exp_coef]) for p in params]).astype(f32)  # (B, K)
+        strength = np.array([p.strength for p in params], dtype=f32)
         if self.encode_mode == "basis":
-            r0 = (coef @ self._basis_r).reshape(B, 3, V)
-            L0 = (coef @ self._basis_L).reshape(B, 6, V)
+            if self._basis32 is None:
+                self._basis32 = (self._basis_r.astype(f32), self._basis_L.astype(f32))
+            r0 = (coef @ self._basis32[0]).reshape(B, 3, V)
+            L0 = (coef @ self._basis32[1]).reshape(B, 6, V)
         else:
             from cariface.geometry.deformation import sym_to_matrix
 
             meshes = torch.as_tensor(np.stack([self.fm.compose(p.id_coef, p.exp_coef) for p in params]))
             dr0 = self.dm.encode(meshes)
-            r0 = dr0[..., :3].permute(0, 2, 1).numpy()
-            L0 = matrix_to_sym(_sym_exp_log(sym_to_matrix(dr0[..., 3:]))).permute(0, 2, 1).numpy()
-        rg = np.stack([p.region_gain for p in params])  # (B, R)
-        rs = np.stack([p.region_scale for p in params])
-        tilt = np.stack([p.tilt for p in params])
+            r0 = dr0[..., :3].permute(0, 2, 1).numpy().astype(f32)
+            L0 = matrix_to_sym(_sym_exp_log(sym_to_matrix(dr0[..., 3:]))).permute(0, 2, 1).numpy().astype(f32)
+        rg = np.stack([p.region_gain for p in params]).astype(f32)  # (B, R)
+        rs = np.stack([p.region_scale for p in params]).astype(f32)
+        tilt = np.stack([p.tilt for p in params]).astype(f32)
         w, side = self._w_np, self._side_np  # (R, V), (V,)
-        gain = np.array([p.gain for p in params])
+        gain = np.array([p.gain for p in params], dtype=f32)
         # sum_r c_r w_r (1 + tilt_r side) without forming (B, R, V)
         g = 1.0 + rg @ w + side[None] * ((rg * tilt) @ w)
         g = np.maximum(g, 0.25) * gain[:, None]
@@ -394,10 +406,12 @@ class ShapeSampler:
             if len(p.bump_centre) == 0:
                 continue
             cen = self._verts_np[p.bump_centre]  # (nb, 3)
-            d2 = ((self._verts_np[None] - cen[:, None]) ** 2).sum(-1)  # (nb, V)
-            wb = np.exp(-0.5 * d2 / p.bump_width[:, None] ** 2) * p.strength
-            L[b] += p.bump_stretch.T @ wb
-            r[b] += p.bump_rotation.T @ wb
+            x, y, z = self._verts_cols
+            # squared distances per coordinate: a sum over a trailing axis of 3 is slow in numpy
+            d2 = (x - cen[:, :1]) ** 2 + (y - cen[:, 1:2]) ** 2 + (z - cen[:, 2:]) ** 2  # (nb, V)
+            wb = np.exp(-0.5 * d2 / p.bump_width[:, None].astype(f32) ** 2) * f32(p.strength)
+            L[b] += p.bump_stretch.T.astype(f32) @ wb
+            r[b] += p.bump_rotation.T.astype(f32) @ wb
         r = r.transpose(1, 0, 2)  # (3, B, V)
         L = L.transpose(1, 0, 2)  # (6, B, V)
         # Soft caps: a few vertices (the rim, the lips) carry large basis DRs;
@@ -415,14 +429,14 @@ class ShapeSampler:
         Args:
             params: B shape parameter sets.
         Returns:
-            (B, V, 9) float64 DR (layout of :mod:`cariface.geometry`).
+            (B, V, 9) float64 DR (layout of :mod:`cariface.geometry`), assembled in float32.
         """
         r, L = self._log_dr(params)
         S = _sym_expm(L)
-        return torch.as_tensor(np.concatenate([r, S]).transpose(1, 2, 0).copy())
+        return torch.as_tensor(np.concatenate([r, S]).transpose(1, 2, 0).astype(np.float64))
 
     def build_transforms(self, params: list[ShapeParams]) -> torch.Tensor:
-        """Local transforms T = exp(r) exp(L) of a batch, (B, V, 3, 3) float64."""
+        """Local transforms T = exp(r) exp(L) of a batch, (B, V, 3, 3) float32."""
         r, L = self._log_dr(params)
         T = _mat_mul_sym(_rotation(r), _sym_expm(L))  # (9, B, V)
         return torch.as_tensor(T.reshape(3, 3, *T.shape[1:]).transpose(2, 3, 0, 1).copy())
@@ -437,8 +451,11 @@ class ShapeSampler:
         Returns:
             (B, V, 3) float64 vertices, centred, template units, canonical frame.
         """
-        out = self.dm.solve(self.build_transforms(params))
-        todo = torch.nonzero(self._degenerate(out)).flatten().tolist()
+        # Sub-batches keep the (6, b, V) float32 work arrays near the size of
+        # a core's L2 cache: about 1.4x faster per shape than one batch of 64.
+        parts = [self.dm.solve(self.build_transforms(params[k:k + _SUB_BATCH])) for k in range(0, len(params), _SUB_BATCH)]
+        out = torch.cat(parts)
+        todo = torch.nonzero(torch.cat([self._degenerate(x) for x in parts])).flatten().tolist()
         for _ in range(max_retries):
             if not todo:
                 break
@@ -451,21 +468,22 @@ class ShapeSampler:
         for i in todo:  # the model's own face: valid by construction
             params[i].strength = 0.0
             face = torch.as_tensor(self.fm.compose(params[i].id_coef, params[i].exp_coef))
-            out[i] = face - face.mean(dim=0, keepdim=True)
-        return out.numpy()
+            out[i] = (face - face.mean(dim=0, keepdim=True)).to(out.dtype)
+        v = out.numpy().astype(np.float64)
+        return v - v.mean(axis=1, keepdims=True)  # zero mean in float64, as the release stores meshes
 
     def _degenerate(self, verts: torch.Tensor) -> torch.Tensor:
         """(B, V, 3) -> (B,) bool: non-finite or any triangle flipped against the template."""
-        v = torch.nan_to_num(verts).numpy()
-        f = self.template.faces
-        a, b, c = v[:, f[:, 0]], v[:, f[:, 1]], v[:, f[:, 2]]  # (B, F, 3)
-        u, w = b - a, c - a
+        # one coordinate plane at a time: contiguous (B, V) gathers are much cheaper than (B, F, 3) ones
+        x, y, z = np.ascontiguousarray(verts.numpy().astype(np.float32, copy=False).transpose(2, 0, 1))
+        f0, f1, f2 = self._face_columns
+        ax, ay, az = x[:, f0], y[:, f0], z[:, f0]
+        ux, uy, uz = x[:, f1] - ax, y[:, f1] - ay, z[:, f1] - az
+        wx, wy, wz = x[:, f2] - ax, y[:, f2] - ay, z[:, f2] - az
         n = self._ref_normals_np
-        dot = ((u[..., 1] * w[..., 2] - u[..., 2] * w[..., 1]) * n[:, 0]
-               + (u[..., 2] * w[..., 0] - u[..., 0] * w[..., 2]) * n[:, 1]
-               + (u[..., 0] * w[..., 1] - u[..., 1] * w[..., 0]) * n[:, 2])
-        bad = ~np.isfinite(verts.numpy()).reshape(len(v), -1).all(axis=1) | (dot <= 0.0).any(axis=1)
-        return torch.as_tensor(bad)
+        dot = (uy * wz - uz * wy) * n[:, 0] + (uz * wx - ux * wz) * n[:, 1] + (ux * wy - uy * wx) * n[:, 2]
+        finite = np.isfinite(x).all(axis=1) & np.isfinite(y).all(axis=1) & np.isfinite(z).all(axis=1)
+        return torch.as_tensor(~finite | (dot <= 0).any(axis=1))
 
 
 def flipped_triangles(vertices: np.ndarray, template) -> int:

@@ -18,6 +18,7 @@ from typing import NamedTuple
 
 import numpy as np
 import torch
+from scipy.spatial.transform import Rotation
 
 from cariface.geometry import camera
 from cariface.utils.files import cache_root
@@ -27,7 +28,7 @@ from .looks import LOOKS, PaintLayout, background, finish, head_extras, paint_ma
 from .render import RenderMesh, get_renderer, project_points
 from .shapes import DOMAINS, ShapeSampler, exaggeration_from_dict
 
-GENERATOR_VERSION = "synth-1"
+GENERATOR_VERSION = "synth-2"
 
 DEFAULT_SETTINGS: dict = {
     "face_model": None,
@@ -37,6 +38,8 @@ DEFAULT_SETTINGS: dict = {
     "artist_fraction": 0.75,
     "workers": 1,
     "batch_size": 64,
+    "image_format": "jpg",
+    "jpeg_quality": 95,
     "png_compression": 1,
     "encode": "basis",
     "paint_size": 256,
@@ -57,6 +60,7 @@ DEFAULT_SETTINGS: dict = {
     },
     "exaggeration": {"artist": {}, "augmented": {}},
 }
+IMAGE_FORMATS = ("jpg", "png")
 # settings that change no sample (excluded from the cache key)
 RUNTIME_KEYS = ("workers", "basis_cache")
 def default_cache_root() -> Path:
@@ -100,6 +104,10 @@ def _validate(s: dict) -> None:
     for k in ("test_fraction", "artist_fraction"):
         if not 0.0 <= float(s[k]) <= 1.0:
             raise ValueError(f"{k} must be in [0, 1], got {s[k]!r}")
+    if s["image_format"] not in IMAGE_FORMATS:
+        raise ValueError(f"image_format must be one of {IMAGE_FORMATS}, got {s['image_format']!r}")
+    if not 1 <= int(s["jpeg_quality"]) <= 100 or not 0 <= int(s["png_compression"]) <= 9:
+        raise ValueError(f"jpeg_quality must be 1-100 and png_compression 0-9, got {s['jpeg_quality']!r}, {s['png_compression']!r}")
     if int(s["batch_size"]) < 1 or int(s["workers"]) < 1:
         raise ValueError(f"batch_size and workers must be >= 1, got {s['batch_size']!r}, {s['workers']!r}")
     for dom in DOMAINS:
@@ -168,10 +176,17 @@ def sample_pose(rng: np.random.Generator, vertices: np.ndarray, size: int, p: di
     yaw, pitch, roll = trunc(p["yaw_std"], p["max_yaw"]), trunc(p["pitch_std"], p["max_pitch"]), trunc(p["roll_std"], p["max_roll"])
     fill = rng.uniform(*p["fill"])
     jit = rng.uniform(-1, 1, 2) * float(p["jitter"])
-    R = camera.euler_to_matrix(*(torch.tensor(math.radians(a), dtype=torch.float64) for a in (yaw, pitch, roll)))
-    unit = camera.make_pose(1.0, R, torch.zeros(2, dtype=torch.float64)).numpy()
-    pix, _, _ = project_points(vertices, unit)
-    lo, hi = pix.min(0), pix.max(0)
+    # camera.euler_to_matrix's convention, R = R_z(roll) R_x(pitch) R_y(yaw), in numpy
+    # (a handful of small torch calls per sample cost more than the rest of this function)
+    (cy, sy), (cp, sp), (cr, sr) = ((math.cos(math.radians(a)), math.sin(math.radians(a))) for a in (yaw, pitch, roll))
+    R = (np.array([[cr, -sr, 0.0], [sr, cr, 0.0], [0.0, 0.0, 1.0]])
+         @ np.array([[1.0, 0.0, 0.0], [0.0, cp, -sp], [0.0, sp, cp]])
+         @ np.array([[cy, 0.0, sy], [0.0, 1.0, 0.0], [-sy, 0.0, cy]]))
+    unit = np.concatenate([[1.0], Rotation.from_matrix(R).as_rotvec(), [0.0, 0.0]])
+    # the unit pose's pixels are (x, -y) of the rotated mesh; row-wise extremes are cheap
+    cam = R @ vertices.T  # (3, V)
+    lo = np.array([cam[0].min(), -cam[1].max()])
+    hi = np.array([cam[0].max(), -cam[1].min()])
     s = fill * size / max(float((hi - lo).max()), 1e-9)
     centre = 0.5 * (lo + hi) * s
     t = np.full(2, (size - 1) / 2.0) - centre + jit * size
