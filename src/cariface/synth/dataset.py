@@ -92,10 +92,14 @@ _OUT: Path | None = None
 
 def _init_worker(settings: dict, seed: int, out: str, face_model) -> None:
     global _WORLD, _OUT
-    # One worker per core: intra-op thread pools in each worker would only
-    # contend with the other workers for the same cores.
+    # One worker per core: intra-op thread pools in each worker (torch, OpenCV,
+    # llvmpipe's rasteriser threads) would only contend with the other workers
+    # for the same cores; with llvmpipe rendering in the calling thread two
+    # workers make about 5% more samples per second. Set before the GL context
+    # exists; a value the user exported wins.
     torch.set_num_threads(1)
     cv2.setNumThreads(1)
+    os.environ.setdefault("LP_NUM_THREADS", "0")
     _WORLD = SynthWorld(settings, seed, face_model)
     _OUT = Path(out)
 
