@@ -84,3 +84,19 @@ def test_all_backends_reconstruct_the_same_mesh(cap_template):
     # float32 agrees with float64 to the float32 solve's accuracy on every backend
     for b, m in models.items():
         assert torch.allclose(m.decode(dr.float()).double(), out["cholmod"], atol=2e-5), b
+
+
+def test_full_precision_matmul_turns_tf32_off_for_cuda_only_and_restores_it():
+    from cariface.geometry.solve import full_precision_matmul
+
+    flags = torch.backends.cuda.matmul
+    before = flags.allow_tf32
+    try:
+        flags.allow_tf32 = True
+        with full_precision_matmul(torch.device("cuda")):  # setting the flag needs no GPU
+            assert flags.allow_tf32 is False
+        assert flags.allow_tf32 is True
+        with full_precision_matmul(torch.device("cpu")):
+            assert flags.allow_tf32 is True
+    finally:
+        flags.allow_tf32 = before

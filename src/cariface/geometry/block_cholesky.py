@@ -20,7 +20,8 @@ about four times faster than batched triangular solves of the same factors,
 and several times faster than CHOLMOD's column-by-column solve in the
 ``cholespy`` wheel (reference BLAS, GIL held). The blocks are small and well
 conditioned, and ``C`` is inverted in float64; the float32 result agrees with
-a float64 CHOLMOD solve to about 1e-5 relative (see the tests).
+a float64 CHOLMOD solve to a relative 2e-7 on the built-in template (the
+tests hold it under 1e-5).
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ import numpy as np
 import scipy.sparse as sp
 import torch
 
-from .solve import SPDSolver
+from .solve import SPDSolver, csr_tensor, full_precision_matmul
 
 
 def bisect(points: np.ndarray, leaves: int) -> np.ndarray:
@@ -68,8 +69,9 @@ def bisect(points: np.ndarray, leaves: int) -> np.ndarray:
 def vertex_separator(A: sp.csr_matrix, part: np.ndarray) -> np.ndarray:
     """A vertex set that every edge between two different parts touches.
 
-    Greedy cover: vertices with the most cross-part edges go first, so
-    that a cut through a strip of the mesh takes one row of vertices.
+    Each cross-part edge is covered by its endpoint with more cross-part
+    edges (ties: the higher part id), so that a cut mostly takes one row of
+    vertices rather than both rows along it.
 
     Returns:
         (n,) bool mask of separator vertices.
@@ -79,8 +81,6 @@ def vertex_separator(A: sp.csr_matrix, part: np.ndarray) -> np.ndarray:
     u, v = coo.row[cross], coo.col[cross]
     degree = np.bincount(np.concatenate([u, v]), minlength=A.shape[0])
     sep = np.zeros(A.shape[0], dtype=bool)
-    # Each cross edge is covered by its endpoint of higher cross-degree (ties:
-    # the higher part id), so shared boundary vertices cover many edges at once.
     pick_u = (degree[u] > degree[v]) | ((degree[u] == degree[v]) & (part[u] > part[v]))
     sep[np.where(pick_u, u, v)] = True
     return sep
@@ -146,8 +146,8 @@ class BlockCholesky(SPDSolver):
         self._f64 = {
             "blocks": blocks.to(self.device),
             "schur_inv": schur.to(self.device),
-            "A_SI": _csr(A_SI_pad, self.device),
-            "A_IS": _csr(A_SI_pad.T.tocsr(), self.device),
+            "A_SI": csr_tensor(A_SI_pad, torch.float64, self.device),
+            "A_IS": csr_tensor(A_SI_pad.T, torch.float64, self.device),
         }
         self._f32: dict | None = None
         self._inner = torch.as_tensor(inner, device=self.device)
@@ -172,31 +172,16 @@ class BlockCholesky(SPDSolver):
         f = self._factors(work)
         k = rhs.shape[1]
         p, w = self.num_patches, self.width
-        b_I = rhs.index_select(0, self._gather).view(p, w, k)
-        y = torch.bmm(f["blocks"], b_I)
-        r_S = rhs.index_select(0, self._sep) - f["A_SI"] @ y.view(p * w, k)
-        x_S = f["schur_inv"] @ r_S
-        b_I -= (f["A_IS"] @ x_S).view(p, w, k)
-        x_I = torch.bmm(f["blocks"], b_I).view(p * w, k)
+        with full_precision_matmul(self.device):
+            b_I = rhs.index_select(0, self._gather).view(p, w, k)
+            y = torch.bmm(f["blocks"], b_I)
+            r_S = rhs.index_select(0, self._sep) - f["A_SI"] @ y.view(p * w, k)
+            x_S = f["schur_inv"] @ r_S
+            b_I -= (f["A_IS"] @ x_S).view(p, w, k)
+            x_I = torch.bmm(f["blocks"], b_I).view(p * w, k)
         x = out if out is not None and out.dtype == work and out.device == self.device else torch.empty_like(rhs)
         x.index_copy_(0, self._inner, x_I.index_select(0, self._slot))
         x.index_copy_(0, self._sep, x_S)
         if out is not None and x is not out:
             return out.copy_(x)
         return x if out is not None else x.to(b.dtype)
-
-
-def _csr(m: sp.spmatrix, device: torch.device) -> torch.Tensor:
-    import warnings
-
-    m = sp.csr_matrix(m)
-    m.sort_indices()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)  # "CSR support is in beta"
-        return torch.sparse_csr_tensor(
-            torch.as_tensor(m.indptr, dtype=torch.int64),
-            torch.as_tensor(m.indices, dtype=torch.int64),
-            torch.as_tensor(m.data, dtype=torch.float64),
-            size=m.shape,
-            check_invariants=False,
-        ).to(device)

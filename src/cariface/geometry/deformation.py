@@ -9,7 +9,6 @@ back from T by one sparse SPD solve (see :mod:`cariface.geometry.laplacian`).
 
 from __future__ import annotations
 
-import warnings
 from typing import NamedTuple
 
 import numpy as np
@@ -17,9 +16,9 @@ import scipy.sparse as sp
 import torch
 
 from . import laplacian as lap
-from .rotation import bfs_levels, exp_so3, log_so3, make_consistent, polar
 from .block_cholesky import BlockCholesky
-from .solve import DenseInverse, SparseCholesky, SPDSolver, transform_solve
+from .rotation import bfs_levels, exp_so3, log_so3, make_consistent, polar
+from .solve import DenseInverse, SparseCholesky, SPDSolver, csr_tensor, transform_solve
 from .template import Template
 
 DR_DIM = 9
@@ -167,19 +166,7 @@ class DeformationModel(torch.nn.Module):
     def _rhs_matrix(self, device: torch.device, dtype: torch.dtype):
         key = (str(device), dtype)
         if key not in self._rhs_mats:
-            def csr(m):
-                m = m.tocsr()
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore", UserWarning)  # "CSR support is in beta"
-                    return torch.sparse_csr_tensor(
-                        torch.as_tensor(m.indptr, dtype=torch.int64),
-                        torch.as_tensor(m.indices, dtype=torch.int64),
-                        torch.as_tensor(m.data, dtype=dtype),
-                        size=m.shape,
-                        check_invariants=False,
-                    ).to(device)
-
-            self._rhs_mats[key] = (csr(self._rhs), csr(self._rhs.T))
+            self._rhs_mats[key] = (csr_tensor(self._rhs, dtype, device), csr_tensor(self._rhs.T, dtype, device))
         return self._rhs_mats[key]
 
     # ---------------------------------------------------------------- checks

@@ -20,12 +20,47 @@ each class); nothing here runs under autocast or TF32. Backward of
 
 from __future__ import annotations
 
+import contextlib
 import math
 import threading
+import warnings
 
 import numpy as np
 import scipy.sparse as sp
 import torch
+
+
+def csr_tensor(m: sp.spmatrix, dtype: torch.dtype, device: torch.device | str) -> torch.Tensor:
+    """A scipy sparse matrix as a torch sparse CSR tensor (int64 indices, sorted)."""
+    m = sp.csr_matrix(m)
+    m.sort_indices()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # "CSR support is in beta"
+        return torch.sparse_csr_tensor(
+            torch.as_tensor(m.indptr, dtype=torch.int64),
+            torch.as_tensor(m.indices, dtype=torch.int64),
+            torch.as_tensor(m.data, dtype=dtype),
+            size=m.shape,
+            check_invariants=False,
+        ).to(device)
+
+
+@contextlib.contextmanager
+def full_precision_matmul(device: torch.device):
+    """TF32 off for CUDA matrix products inside the block (a no-op on the CPU).
+
+    Explicit inverses of the reconstruction system have large entries of both
+    signs; with TF32's 10-bit mantissa their products turn meshes into garbage.
+    """
+    if torch.device(device).type != "cuda":
+        yield
+        return
+    prev = torch.backends.cuda.matmul.allow_tf32
+    torch.backends.cuda.matmul.allow_tf32 = False
+    try:
+        yield
+    finally:
+        torch.backends.cuda.matmul.allow_tf32 = prev
 
 
 class SPDSolver:
@@ -107,9 +142,8 @@ class DenseInverse(SPDSolver):
 
     A float32 right-hand side is multiplied by a float32 copy of the inverse (as
     the official release does; the product is where the time goes), a float64
-    one by the float64 inverse. TF32 is switched off around CUDA products: the
-    inverse has large entries of both signs, and TF32's 10-bit mantissa turns
-    the result into garbage.
+    one by the float64 inverse, with TF32 off on CUDA (see
+    :func:`full_precision_matmul`).
 
     Args:
         A: (n, n) scipy sparse SPD matrix.
@@ -127,13 +161,8 @@ class DenseInverse(SPDSolver):
         inv = self._inverse32 if b.dtype != torch.float64 else self.inverse
         rhs = b.detach().to(inv.device, inv.dtype)
         direct = out is not None and out.dtype == inv.dtype and out.device == inv.device
-        prev = torch.backends.cuda.matmul.allow_tf32
-        if rhs.is_cuda:
-            torch.backends.cuda.matmul.allow_tf32 = False
-        try:
+        with full_precision_matmul(rhs.device):
             x = torch.mm(inv, rhs, out=out) if direct else inv @ rhs
-        finally:
-            torch.backends.cuda.matmul.allow_tf32 = prev
         if direct:
             return x
         if out is not None:

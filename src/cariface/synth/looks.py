@@ -111,8 +111,9 @@ def _box(points: np.ndarray, margin: float, size: int) -> tuple[slice, slice, np
     """Rows, columns and origin (x, y) of the box around ``points`` (N, 2) grown by ``margin`` pixels.
 
     The paint map's soft layers (blush, beard, hair) are blurred and blended
-    inside such boxes only: outside them the layers are exactly zero, so the
-    result is the same as working on the whole map, at a fraction of the cost.
+    inside such boxes only: outside them the layers are exactly zero, so
+    working on the box leaves the rest of the map as a whole-map pass would,
+    at a fraction of the cost.
     """
     lo = np.floor(points.min(0) - margin).astype(int).clip(0, size)
     hi = np.ceil(points.max(0) + margin + 1).astype(int).clip(0, size)
@@ -174,8 +175,9 @@ def paint_map(layout: PaintLayout, look: Look, rng: np.random.Generator) -> np.n
     lm = layout.landmarks
     iod = layout.iod
     skin = look.skin
-    # skin with a low-frequency shade: the colour field is smooth, so scaling the
-    # 5 x 5 noise grid before the (linear) interpolation equals scaling after it
+    # skin with a low-frequency shade: interpolation is linear, so colouring the
+    # 5 x 5 noise grid first and resizing it in uint8 gives the same field (to
+    # rounding) as resizing the noise and colouring the whole map
     grid = rng.uniform(-1, 1, (5, 5, 1)).astype(np.float32)
     small = np.asarray(skin, np.float32)[None, None] * (1.0 + 0.06 * grid)
     img = cv2.resize(np.clip(small + 0.5, 0, 255).astype(np.uint8), (S, S), interpolation=cv2.INTER_CUBIC)
