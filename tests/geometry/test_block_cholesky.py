@@ -100,3 +100,19 @@ def test_full_precision_matmul_turns_tf32_off_for_cuda_only_and_restores_it():
             assert flags.allow_tf32 is True
     finally:
         flags.allow_tf32 = before
+
+
+def test_two_component_mesh_round_trips_with_every_backend():
+    # two caps side by side: one pinned vertex per component, patches straddle both
+    v1, f1 = cap_mesh(n=12)
+    v2 = v1 + np.array([1.5, 0.0, 0.0])
+    v, f = np.concatenate([v1, v2]), np.concatenate([f1, f1 + len(v1)])
+    tpl = Template(v - v.mean(0), f)
+    target = torch.as_tensor(tpl.vertices) * torch.tensor([1.2, 0.9, 1.0], dtype=torch.float64)
+    for backend in ("sparse", "cholmod", "dense"):
+        dm = DeformationModel(tpl, backend=backend)
+        out = dm.decode(dm.encode(target))[0]
+        # each component is recovered up to its own translation
+        for part in (slice(0, len(v1)), slice(len(v1), None)):
+            a, b = out[part] - out[part].mean(0), target[part] - target[part].mean(0)
+            assert torch.allclose(a, b, atol=1e-8), backend
