@@ -81,7 +81,7 @@ class SparseCholesky(SPDSolver):
     """CHOLMOD factor of a sparse SPD matrix, one per dtype (float32 and float64).
 
     A float32 right-hand side goes to cholespy's float32 entry point (its
-    relative error on the reconstruction system is about 5e-6 against
+    relative error on the reconstruction system is about 2e-5 against
     float64, well inside float32 training) and saves two full-size
     conversions per solve. Anything else is solved in float64.
 

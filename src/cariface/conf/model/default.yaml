@@ -21,6 +21,6 @@ optimizer:
   _target_: torch.optim.Adam
   _partial_: true
   lr: 1.0e-4
-solver_backend: auto
+solver_backend: auto        # auto (sparse on CPU, dense on CUDA) | sparse (block Cholesky) | cholmod | dense
 box_fill: 0.8333333333     # landmark box / crop side at pose zero (the data crop uses 1/1.2)
 test_keep_images: 16
