@@ -116,3 +116,13 @@ def test_two_component_mesh_round_trips_with_every_backend():
         for part in (slice(0, len(v1)), slice(len(v1), None)):
             a, b = out[part] - out[part].mean(0), target[part] - target[part].mean(0)
             assert torch.allclose(a, b, atol=1e-8), backend
+
+
+def test_cholmod_solver_chunks_wide_right_hand_sides(system):
+    _, A, v = system
+    solver = SparseCholesky(A)
+    b = torch.randn(len(v), 2 * solver.columns + 5, dtype=torch.float64, generator=torch.Generator().manual_seed(2))
+    x = solver.solve(b)
+    assert torch.allclose(torch.as_tensor(A @ x.numpy()), b, atol=1e-9)
+    out = torch.empty_like(b)
+    assert solver.solve(b, out=out) is out and torch.equal(out, x)

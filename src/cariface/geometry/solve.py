@@ -122,14 +122,14 @@ class SparseCholesky(SPDSolver):
         solver = self._solver(work)
         direct = out is not None and out.dtype == work and out.device == self.device and out.is_contiguous()
         x = out if direct else torch.empty_like(rhs)
-        for k in range(0, rhs.shape[1], self.columns):
-            if rhs.shape[1] <= self.columns:
-                solver.solve(rhs, x)
-                break
-            part = rhs[:, k : k + self.columns].contiguous()
-            res = torch.empty_like(part)
-            solver.solve(part, res)
-            x[:, k : k + self.columns] = res
+        if 0 < rhs.shape[1] <= self.columns:
+            solver.solve(rhs, x)
+        else:
+            for k in range(0, rhs.shape[1], self.columns):
+                part = rhs[:, k : k + self.columns].contiguous()
+                res = torch.empty_like(part)
+                solver.solve(part, res)
+                x[:, k : k + self.columns] = res
         if direct:
             return x
         if out is not None:
