@@ -9,7 +9,8 @@ import pytest
 import torch
 
 from cariface.geometry import camera
-from cariface.synth.labels import extend_candidates, landmark_labels, vertex_normals
+from cariface.geometry.laplacian import vertex_normals
+from cariface.synth.labels import extend_candidates, landmark_labels
 from cariface.synth.render import project_points
 
 

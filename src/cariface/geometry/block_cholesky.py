@@ -182,6 +182,4 @@ class BlockCholesky(SPDSolver):
         x = out if out is not None and out.dtype == work and out.device == self.device else torch.empty_like(rhs)
         x.index_copy_(0, self._inner, x_I.index_select(0, self._slot))
         x.index_copy_(0, self._sep, x_S)
-        if out is not None and x is not out:
-            return out.copy_(x)
-        return x if out is not None else x.to(b.dtype)
+        return self._deliver(x, out, b.dtype)

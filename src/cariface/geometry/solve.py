@@ -76,6 +76,13 @@ class SPDSolver:
     def solve(self, b: torch.Tensor, out: torch.Tensor | None = None) -> torch.Tensor:  # pragma: no cover
         raise NotImplementedError
 
+    @staticmethod
+    def _deliver(x: torch.Tensor, out: torch.Tensor | None, dtype: torch.dtype) -> torch.Tensor:
+        """The solution ``x`` as the caller asked for it: into ``out`` if given, else in ``dtype``."""
+        if out is None:
+            return x.to(dtype)
+        return out if x is out else out.copy_(x)
+
 
 class SparseCholesky(SPDSolver):
     """CHOLMOD factor of a sparse SPD matrix, one per dtype (float32 and float64).
@@ -130,11 +137,7 @@ class SparseCholesky(SPDSolver):
                 res = torch.empty_like(part)
                 solver.solve(part, res)
                 x[:, k : k + self.columns] = res
-        if direct:
-            return x
-        if out is not None:
-            return out.copy_(x)
-        return x.to(b.dtype)
+        return self._deliver(x, out, b.dtype)
 
 
 class DenseInverse(SPDSolver):
@@ -163,11 +166,7 @@ class DenseInverse(SPDSolver):
         direct = out is not None and out.dtype == inv.dtype and out.device == inv.device
         with full_precision_matmul(rhs.device):
             x = torch.mm(inv, rhs, out=out) if direct else inv @ rhs
-        if direct:
-            return x
-        if out is not None:
-            return out.copy_(x)
-        return x.to(b.dtype)
+        return self._deliver(x, out, b.dtype)
 
 
 class _Workspace(threading.local):

@@ -21,6 +21,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from cariface.geometry.laplacian import vertex_normals
+
 from .render import project_points
 
 
@@ -80,16 +82,6 @@ class Labels(NamedTuple):
     landmarks: np.ndarray
     silhouette: np.ndarray
     points: np.ndarray
-
-
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Unit area-weighted vertex normals: (V, 3), (F, 3) -> (V, 3)."""
-    p = vertices[faces]
-    fn = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
-    n = np.zeros_like(vertices)
-    for k in range(3):
-        np.add.at(n, faces[:, k], fn)
-    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
 
 
 def _silhouette_point(cand: np.ndarray, nz: np.ndarray, pix: np.ndarray, centre: np.ndarray,

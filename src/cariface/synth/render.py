@@ -152,6 +152,23 @@ def boundary_loops(faces: np.ndarray, num_vertices: int) -> list[np.ndarray]:
     return loops
 
 
+def face_cross(cols: np.ndarray, face_columns: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-face ``(b - a) x (c - a)``, one coordinate plane at a time.
+
+    Args:
+        cols: (3, ..., V) vertex coordinates, coordinate first.
+        face_columns: the faces' three vertex-id columns, each (F,) contiguous.
+    Returns:
+        the x, y and z components, each (..., F). Gathering from contiguous
+        coordinate rows is several times cheaper than gathering (F, 3) rows.
+    """
+    x, y, z = cols
+    f0, f1, f2 = face_columns
+    ux, uy, uz = x[..., f1] - x[..., f0], y[..., f1] - y[..., f0], z[..., f1] - z[..., f0]
+    wx, wy, wz = x[..., f2] - x[..., f0], y[..., f2] - y[..., f0], z[..., f2] - z[..., f0]
+    return uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx
+
+
 class RenderMesh:
     """A template's triangles plus caps that close its inner holes (eyes, mouth).
 
@@ -197,15 +214,10 @@ class RenderMesh:
         return np.concatenate([points, self._cap_mean @ points])
 
     def vertex_normals(self, points: np.ndarray) -> np.ndarray:
-        """Unit area-weighted vertex normals, (V + caps, 3) points -> (V + caps, 3)."""
-        # float32 is ample for shading and the contour test; one coordinate at a
-        # time, the gathers read contiguous rows
-        x, y, z = np.ascontiguousarray(np.asarray(points, dtype=np.float32).T)
-        f0, f1, f2 = self._face_columns
-        ux, uy, uz = x[f1] - x[f0], y[f1] - y[f0], z[f1] - z[f0]
-        wx, wy, wz = x[f2] - x[f0], y[f2] - y[f0], z[f2] - z[f0]
-        fn = np.stack([uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx], axis=1)
-        vn = self._incidence @ fn
+        """Unit area-weighted vertex normals, (V + caps, 3) points -> (V + caps, 3) float32."""
+        # float32 is ample for shading and the contour test
+        cols = np.ascontiguousarray(np.asarray(points, dtype=np.float32).T)
+        vn = self._incidence @ np.stack(face_cross(cols, self._face_columns), axis=1)
         return vn / np.maximum(np.sqrt((vn * vn).sum(axis=1, keepdims=True)), 1e-12)
 
 

@@ -40,6 +40,7 @@ from cariface.geometry.deformation import matrix_to_sym
 from cariface.utils.files import atomic_save_npz
 
 from .regions import PAIRS, REGION_NAMES, inter_ocular, region_weights, side_field
+from .render import face_cross
 
 DOMAINS = ("artist", "augmented")
 
@@ -474,15 +475,11 @@ class ShapeSampler:
 
     def _degenerate(self, verts: torch.Tensor) -> torch.Tensor:
         """(B, V, 3) -> (B,) bool: non-finite or any triangle flipped against the template."""
-        # one coordinate plane at a time: contiguous (B, V) gathers are much cheaper than (B, F, 3) ones
-        x, y, z = np.ascontiguousarray(verts.numpy().astype(np.float32, copy=False).transpose(2, 0, 1))
-        f0, f1, f2 = self._face_columns
-        ax, ay, az = x[:, f0], y[:, f0], z[:, f0]
-        ux, uy, uz = x[:, f1] - ax, y[:, f1] - ay, z[:, f1] - az
-        wx, wy, wz = x[:, f2] - ax, y[:, f2] - ay, z[:, f2] - az
+        cols = np.ascontiguousarray(verts.numpy().astype(np.float32, copy=False).transpose(2, 0, 1))  # (3, B, V)
+        cx, cy, cz = face_cross(cols, self._face_columns)
         n = self._ref_normals_np
-        dot = (uy * wz - uz * wy) * n[:, 0] + (uz * wx - ux * wz) * n[:, 1] + (ux * wy - uy * wx) * n[:, 2]
-        finite = np.isfinite(x).all(axis=1) & np.isfinite(y).all(axis=1) & np.isfinite(z).all(axis=1)
+        dot = cx * n[:, 0] + cy * n[:, 1] + cz * n[:, 2]
+        finite = np.isfinite(cols).all(axis=(0, 2))
         return torch.as_tensor(~finite | (dot <= 0).any(axis=1))
 
 
