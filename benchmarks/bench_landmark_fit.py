@@ -7,8 +7,8 @@ Targets: the 68 landmarks of exaggerated faces (built-in model coefficients at
 poses (yaw/pitch/roll up to 0.4 rad), projected at about 200 px face size.
 Every model fits the same targets with the silhouette update and its default
 regulariser (cariface.fit.solver). Printed per model: set-up seconds (basis,
-DR model: reference set and vertex operator), seconds per face of the batched
-fit, its ratio to the linear identity model measured in the same run, to the
+DR models: reference set, PCA and vertex operator), wall seconds per face of the
+batched fit, CPU seconds per face (all threads; the honest figure on a loaded machine), its ratio to the linear identity model measured in the same run, to the
 1 s goal and to Alive's 12.5 s, and the landmark RMSE after the fit.
 """
 
@@ -47,6 +47,8 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--max-iter", type=int, default=20)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--models", default="linear_id,linear_id_exp,dr,dr_pca",
+                    help="comma-separated (dr: Eq. 4 weights; dr_pca: the reference set's DR PCA)")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     from cariface.assets import load_face_model
@@ -58,20 +60,21 @@ def main() -> None:
     dm = DeformationModel(fm.template)
     y = targets(fm, dm, a.faces, a.seed)
     print(f"{a.faces} faces, batches of {a.batch_size}, {a.threads} threads, max {a.max_iter} iterations")
-    print(f"{'model':<15}{'set-up s':>10}{'s / face':>10}{'x linear_id':>13}{'x 1 s goal':>12}{'x Alive':>10}"
-          f"{'rmse px':>10}")
+    print(f"{'model':<15}{'set-up s':>10}{'s / face':>10}{'cpu s/face':>11}{'x linear_id':>13}{'x 1 s goal':>12}"
+          f"{'x Alive':>10}{'rmse px':>10}")
     base = None
-    for name in ("linear_id", "linear_id_exp", "dr"):
+    for name in a.models.split(","):
         t0 = time.perf_counter()
         model = build_model(name, fm, dm=dm)
         setup = time.perf_counter() - t0
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         rmse = []
         for k in range(0, a.faces, a.batch_size):
             rmse.append(fit_landmarks(model, y[k : k + a.batch_size], fm.template, max_iter=a.max_iter).rmse_px)
         per = (time.perf_counter() - t0) / a.faces
+        cpu = (time.process_time() - c0) / a.faces
         base = per if base is None else base
-        print(f"{name:<15}{setup:>10.2f}{per:>10.3f}{per / base:>13.2f}{per / GOAL_S:>12.2f}{per / ALIVE_S:>10.3f}"
+        print(f"{name:<15}{setup:>10.2f}{per:>10.3f}{cpu:>11.3f}{per / base:>13.2f}{per / GOAL_S:>12.2f}{per / ALIVE_S:>10.3f}"
               f"{float(torch.cat(rmse).mean()):>10.3f}")
 
 

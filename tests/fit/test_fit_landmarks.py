@@ -34,9 +34,11 @@ def test_dr_jacobian_matches_finite_differences(small_dr_model, face_model):
     w = 0.3 * torch.randn(2, m.num_params, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
     J = m.jacobian(w, ids)
     for p in (0, 3, m.n, m.num_params - 1):  # rotation and stretch weights
+        # step 1e-4: the points carry ~1e-14 round-off (a sum over 3V terms), which a 1e-6
+        # central difference amplifies to ~5e-9; at 1e-4 truncation (~5e-11) dominates
         d = torch.zeros_like(w)
-        d[:, p] = 1e-6
-        fd = (m.points(w + d, ids) - m.points(w - d, ids)) / 2e-6
+        d[:, p] = 1e-4
+        fd = (m.points(w + d, ids) - m.points(w - d, ids)) / 2e-4
         assert torch.allclose(J[..., p], fd, atol=1e-7 * fd.abs().max() + 1e-12), p
     # the landmark points are those of the decoded mesh
     assert torch.allclose(m.points(w, ids), m.vertices(w)[:, face_model.template.landmarks], atol=1e-10)

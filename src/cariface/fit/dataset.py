@@ -31,32 +31,38 @@ import torch
 from cariface.data.formats import read_caricature_data, read_image, write_landmarks, write_release_lists, write_vertices
 from cariface.utils.files import atomic_save_npz, atomic_write_text
 
-MODELS = ("dr", "linear_id", "linear_id_exp")
+MODELS = ("dr", "dr_pca", "linear_id", "linear_id_exp")
+DR_PCA_COMPONENTS = 40
+"""Components of the ``dr_pca`` model: the DR PCA of the built-in reference set (docs/fitting.md)."""
 
 
 def build_model(name: str, face_model, dm=None, reference: dict | None = None):
     """The fitting model ``name`` on the built-in face model.
 
     Args:
-        name: "dr" (Eq. 4 over the built-in reference set), "linear_id" (identity basis, 3DMM-like)
-            or "linear_id_exp" (identity + expression, FaceWarehouse-like).
+        name: "dr" (Eq. 4 over the built-in reference set), "dr_pca" (the first ``DR_PCA_COMPONENTS``
+            DR PCA components of that set: fewer unknowns, but it fits exaggerated faces worse, see
+            docs/fitting.md), "linear_id" (identity basis, 3DMM-like) or "linear_id_exp" (identity +
+            expression, FaceWarehouse-like).
         face_model: ``cariface.assets.load_face_model()``.
         dm: its DeformationModel (built when None; DR only).
         reference: ``builtin_reference_set`` keyword options (DR only).
     """
-    from .models import DRShapeModel, face_model_linear
+    from .models import DRPCAShapeModel, DRShapeModel, face_model_linear
 
     if name == "linear_id":
         return face_model_linear(face_model, expression=False)
     if name == "linear_id_exp":
         return face_model_linear(face_model, expression=True)
-    if name == "dr":
+    if name in ("dr", "dr_pca"):
         from cariface.geometry import DeformationModel
         from cariface.space.reference_set import builtin_reference_set
 
         dm = DeformationModel(face_model.template) if dm is None else dm
         ref = builtin_reference_set(face_model, dm=dm, **(reference or {}))
-        return DRShapeModel(ref.dr, dm, template=face_model.template, name="dr")
+        if name == "dr":
+            return DRShapeModel(ref.dr, dm, template=face_model.template, name="dr")
+        return DRPCAShapeModel(ref.dr, dm, k=DR_PCA_COMPONENTS, template=face_model.template, name="dr_pca")
     raise ValueError(f"fit model must be one of {', '.join(MODELS)}, got {name!r}")
 
 

@@ -27,7 +27,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-__all__ = ["DRShapeModel", "LinearShapeModel", "face_model_linear", "fit_vertex_ids"]
+__all__ = ["DRPCAShapeModel", "DRShapeModel", "LinearDRShapeModel", "LinearShapeModel", "face_model_linear",
+           "fit_vertex_ids"]
 
 
 def fit_vertex_ids(template) -> np.ndarray:
@@ -80,103 +81,217 @@ def face_model_linear(face_model, expression: bool) -> LinearShapeModel:
     return LinearShapeModel(face_model.template.vertices, basis, name)
 
 
-class DRShapeModel:
-    """Eq. 4 combinations of a reference set, decoded through the mesh solve, at a few vertices.
+def _rodrigues(phi: torch.Tensor) -> torch.Tensor:
+    """Axis-angle (..., 3) -> rotation (..., 3, 3), ``cos t I + (1 - cos t)/t^2 phi phi^T + sin t / t [phi]x``
+    (series below 1e-3 rad); a handful of whole-array operations for the (B, V) rotations of a fit."""
+    t2 = (phi * phi).sum(-1)
+    small = t2 < 1e-6
+    ts = torch.where(small, torch.ones_like(t2), t2).sqrt()
+    c = torch.cos(ts)
+    a = torch.where(small, 1 - t2 / 6 + t2 * t2 / 120, torch.sin(ts) / ts)
+    b = torch.where(small, 0.5 - t2 / 24 + t2 * t2 / 720, (1 - c) / (ts * ts))
+    c = torch.where(small, 1 - t2 / 2 + t2 * t2 / 24, c)
+    rot = b[..., None, None] * (phi[..., :, None] * phi[..., None, :])
+    ap = a[..., None] * phi
+    rot.diagonal(dim1=-2, dim2=-1).add_(c[..., None])
+    rot[..., 0, 1] -= ap[..., 2]
+    rot[..., 0, 2] += ap[..., 1]
+    rot[..., 1, 0] += ap[..., 2]
+    rot[..., 1, 2] -= ap[..., 0]
+    rot[..., 2, 0] -= ap[..., 1]
+    rot[..., 2, 1] += ap[..., 0]
+    return rot
+
+
+class LinearDRShapeModel:
+    """Meshes whose DR is affine in ``theta``, decoded through the mesh solve, at a few vertices.
+
+    ``dr(theta) = dr0 + sum_p theta_p basis_p`` (per vertex: axis-angle ``phi`` and the
+    symmetric stretch ``S``), ``T_j = exp(phi_j) S_j``, mesh = the prefactored solve of T.
+    The solve is linear in T, so for the vertices a fit looks at the model keeps
+    ``H = DeformationModel.vertex_operator(ids)`` ((m, V, 3), one solve at set-up) and
+    evaluates ``x_k = sum_j T_j h_kj``. With ``g_pj = J_left(phi_j) rho_pj`` (``rho`` the
+    axis-angle part of ``basis_p``, ``Sigma`` its stretch part),
+
+        dx_k / dtheta_p = sum_j [g_pj]x (T_j h_kj) + sum_j R_j Sigma_pj h_kj,
+
+    two matrix products per face over the 3V axis, ``(3m, 3V) x (3V, P_rot)`` and
+    ``(m, 3V) x (3V, 3 P_str)``; basis directions with no rotation (or no stretch) part are
+    left out of the corresponding product (Eq. 4's blocks).
 
     Args:
-        dr_basis: (n, V, 9) reference DRs (a ``ReferenceSet.dr``).
+        dr0: (V, 9) DR at ``theta = 0``. basis: (P, V, 9) DR per unit of theta.
         dm: the template's ``DeformationModel``.
         ids: vertex ids the fit may ask for (default: :func:`fit_vertex_ids` of ``template``).
         template: the Template (for the default ``ids``).
         dtype: dtype of the Jacobian contractions (float32 halves their cost; residuals stay float64).
     """
 
-    def __init__(self, dr_basis, dm, ids=None, template=None, name: str = "dr", dtype=torch.float32):
-        from cariface.space.fitting import CombinationBasis, RingData, ring_gram
+    def __init__(self, dr0, basis, dm, ids=None, template=None, name: str = "dr", dtype=torch.float32):
+        from cariface.geometry.deformation import sym_to_matrix
 
-        basis = torch.as_tensor(np.asarray(dr_basis), dtype=torch.float64)
-        if basis.dim() != 3 or basis.shape[1:] != (dm.num_vertices, 9):
-            raise ValueError(f"dr_basis must be (n, {dm.num_vertices}, 9), got {tuple(basis.shape)}")
+        basis = torch.as_tensor(np.asarray(basis), dtype=torch.float64)
+        dr0 = torch.as_tensor(np.asarray(dr0), dtype=torch.float64)
+        V = dm.num_vertices
+        if basis.dim() != 3 or basis.shape[1:] != (V, 9) or dr0.shape != (V, 9):
+            raise ValueError(f"DR model needs dr0 ({V}, 9) and basis (P, {V}, 9), got {tuple(dr0.shape)} "
+                             f"and {tuple(basis.shape)}")
         if ids is None:
             if template is None:
-                raise ValueError("DRShapeModel needs ids or the template")
+                raise ValueError("a DR shape model needs ids or the template")
             ids = fit_vertex_ids(template)
         self.dm, self.name, self.dtype = dm, name, dtype
-        self.dr_basis = basis
-        self.comb = CombinationBasis(basis, ring_gram(RingData.from_model(dm)))
-        self.n = int(basis.shape[0])
+        self.P = int(basis.shape[0])
+        self.phi0 = dr0[:, :3].contiguous()  # (V, 3)
+        self.s0 = sym_to_matrix(dr0[:, 3:]).contiguous()  # (V, 3, 3)
+        rho = basis[..., :3]  # (P, V, 3)
+        sig = sym_to_matrix(basis[..., 3:])  # (P, V, 3, 3)
+        self._rho = rho.permute(1, 2, 0).reshape(V * 3, self.P).contiguous()  # [j, k] x p
+        self._sig = sig.permute(1, 2, 3, 0).reshape(V * 9, self.P).contiguous()  # [j, e, c] x p
+        # which directions have a rotation / a stretch part (Eq. 4: the first / second half)
+        self._rot_cols = rho.flatten(1).abs().amax(1).gt(0).nonzero()[:, 0]
+        self._str_cols = sig.flatten(1).abs().amax(1).gt(0).nonzero()[:, 0]
+        self._rho_lo = rho[self._rot_cols].permute(1, 2, 0).to(dtype).contiguous()  # (V, 3, Pr)
+        self._sig_c = sig[self._str_cols].permute(3, 1, 2, 0).to(dtype).contiguous()  # (3c, V, 3e, Ps)
         ids = np.asarray(ids, dtype=np.int64)
-        self.row = torch.full((dm.num_vertices,), -1, dtype=torch.long)
+        self.row = torch.full((V,), -1, dtype=torch.long)
         self.row[torch.as_tensor(ids)] = torch.arange(len(ids))
-        self.H = dm.vertex_operator(ids)  # (m, V, 3)
-        self._H_lo = self.H.to(dtype)
+        self.H = dm.vertex_operator(ids)  # (M, V, 3)
+        self._H_flat = self.H.reshape(len(ids), V * 3)
+        self._H_c = self.H.permute(2, 0, 1).to(dtype).contiguous()  # (3, M, V)
         self._cache: dict = {}
-        V = dm.num_vertices
-        self._r = self.comb.r.to(dtype).reshape(V * 3, self.n)  # [v, k] x l
-        self._d = self.comb.d.to(dtype).reshape(V * 9, self.n)  # [v, b, c] x l
 
     @property
     def num_params(self) -> int:
-        return 2 * self.n
+        return self.P
 
     def _rows(self, ids: torch.Tensor) -> torch.Tensor:
         rows = self.row[ids]
         if bool((rows < 0).any()):
-            raise ValueError("DRShapeModel asked for a vertex outside the ids it was built for")
+            raise ValueError("DR shape model asked for a vertex outside the ids it was built for")
         return rows
 
-    def _gather(self, ids: torch.Tensor, low: bool = False) -> torch.Tensor:
-        """H rows of ``ids`` (B, m) -> (B, m, V, 3); the last gather is kept (LM trials reuse the same ids)."""
-        key = ("lo" if low else "hi")
-        hit = self._cache.get(key)
+    def _gather(self, ids: torch.Tensor) -> torch.Tensor:
+        """Low-precision H rows of ``ids`` (B, m), by component: (3, B, m, V); the last gather is kept."""
+        hit = self._cache.get("lo")
         if hit is not None and hit[0].shape == ids.shape and torch.equal(hit[0], ids):
             return hit[1]
-        h = (self._H_lo if low else self.H)[self._rows(ids)]
-        self._cache[key] = (ids.clone(), h)
+        h = self._H_c[:, self._rows(ids)]
+        self._cache["lo"] = (ids.clone(), h)
         return h
 
     def transforms(self, theta: torch.Tensor):
-        """phi (B,V,3), T (B,V,3,3), R (B,V,3,3) of Eq. 4 at theta = [w_R, w_S]."""
-        phi, rot, s = self.comb.transforms(theta[:, : self.n].double(), theta[:, self.n :].double())
-        return phi, rot @ s, rot
+        """phi (B,V,3), T (B,V,3,3), R (B,V,3,3) at theta (B, P); the last evaluation is kept
+        (a fit asks for the same theta's points, contour update and Jacobian in turn)."""
+        theta = theta.double()
+        hit = self._cache.get("T")
+        if hit is not None and hit[0].shape == theta.shape and torch.equal(hit[0], theta):
+            return hit[1]
+        B, V = theta.shape[0], self.dm.num_vertices
+        phi = self.phi0 + (theta @ self._rho.T).reshape(B, V, 3)
+        s = self.s0 + (theta @ self._sig.T).reshape(B, V, 3, 3)
+        rot = _rodrigues(phi)
+        out = (phi, rot @ s, rot)
+        self._cache["T"] = (theta.clone(), out)
+        return out
 
     def points(self, theta: torch.Tensor, ids: torch.Tensor) -> torch.Tensor:
-        _, T, _ = self.transforms(theta)
-        B, V = T.shape[:2]
-        h = self._gather(ids).reshape(B, -1, V * 3)  # (B, m, [j, c])
-        return torch.bmm(h, T.transpose(-1, -2).reshape(B, V * 3, 3))  # T^T rows are [j, c], columns a
+        """(B, m, 3) points at ``ids``: every fit vertex at once, ``H (M, 3V) x T^T (3V, 3)`` per face
+        (cheaper than gathering the (B, m, 3V) rows of changing contour ids), kept per theta."""
+        phi, T, rot = self.transforms(theta)
+        hit = self._cache.get("X")
+        if hit is None or hit[0] is not T:
+            B, V = T.shape[:2]
+            x_all = torch.matmul(self._H_flat, T.transpose(-1, -2).reshape(B, V * 3, 3))  # (B, M, 3)
+            self._cache["X"] = hit = (T, x_all)
+        return torch.gather(hit[1], 1, self._rows(ids)[..., None].expand(*ids.shape, 3))
 
     def jacobian(self, theta: torch.Tensor, ids: torch.Tensor) -> torch.Tensor:
-        """(B, m, 3, 2n): both blocks are one (m, 3V) x (3V, 3n) product per face.
-
-        ``dx_k / dw_S,l = sum_j (R_j D_lj) h_kj`` and ``dx_k / dw_R,l = sum_j [g_lj]x (T_j h_kj)``
-        with ``g_lj = J_left(phi_j) r_lj``: the per-vertex factors (R_j D_lj, [g_lj]x) are
-        cheap (n V 27 products); the sums over j are the two matrix products.
-        """
-        from cariface.space.fitting import left_jacobian, skew
+        """(B, m, 3, P): ``[g]x (T h)`` as ``-[T h]x g`` and ``R Sigma h`` as ``h . (R Sigma)``, each one
+        batched product over the 3V axis (class docstring); the per-vertex factors cost ``O(V P)``."""
+        from cariface.space.fitting import left_jacobian
 
         phi, T, rot = self.transforms(theta)
         B, V = T.shape[:2]
-        n, lo = self.n, self.dtype
-        h = self._gather(ids, low=True)  # (B, m, V, 3)
-        m = h.shape[1]
-        d = self.comb.d.to(lo).reshape(V, 3, 3, n)  # [j, e, c, l]
-        # E[b, j, c, a, l] = (R_j D_lj)[a, c]
-        e = torch.einsum("bjae,jecl->bjcal", rot.to(lo), d).reshape(B, V * 3, 3 * n)
-        js = torch.bmm(h.reshape(B, m, V * 3), e).reshape(B, m, 3, n)
-        a_coef, b_coef = left_jacobian(phi)
-        k = skew(phi)
-        jl = torch.eye(3, dtype=phi.dtype) + a_coef[..., None, None] * k + b_coef[..., None, None] * (k @ k)
-        g = torch.matmul(jl.to(lo), self.comb.r.to(lo))  # (B, V, 3, n): g[b, j, :, l] = J_j r_lj
-        # kg[b, j, z, x, l] = [g_lj]x[x, z], written entry by entry (a stacked skew costs more here)
-        kg = torch.zeros(B, V, 3, 3, n, dtype=lo)
-        for x, z, c, sign in ((0, 1, 2, -1), (0, 2, 1, 1), (1, 0, 2, 1), (1, 2, 0, -1), (2, 0, 1, -1), (2, 1, 0, 1)):
-            kg[:, :, z, x] = sign * g[:, :, c]
-        kg = kg.reshape(B, V * 3, 3 * n)
-        a = torch.einsum("bjac,bmjc->bmja", T.to(lo), h).reshape(B, m, V * 3)
-        jr = torch.bmm(a, kg).reshape(B, m, 3, n)
-        return torch.cat([jr, js], -1).double()
+        lo = self.dtype
+        h = self._gather(ids)  # (3, B, m, V): h[c, b, k, j] = H[ids[b, k], j, c]
+        m = h.shape[2]
+        out = torch.zeros(B, m, 3, self.P, dtype=lo)
+        if self._rot_cols.numel():
+            a_coef, b_coef = left_jacobian(phi)
+            # J = I + a [phi]x + b [phi]x^2, with [phi]x^2 = phi phi^T - |phi|^2 I
+            jl = b_coef[..., None, None] * (phi[..., :, None] * phi[..., None, :])
+            jl.diagonal(dim1=-2, dim2=-1).add_((1 - b_coef * (phi * phi).sum(-1))[..., None])
+            ap = a_coef[..., None] * phi
+            for r, c, i, sign in ((0, 1, 2, -1), (0, 2, 1, 1), (1, 0, 2, 1), (1, 2, 0, -1), (2, 0, 1, -1), (2, 1, 0, 1)):
+                jl[..., r, c] += sign * ap[..., i]
+            g = torch.matmul(jl.to(lo), self._rho_lo)  # (B, V, 3, Pr): g[b, j, :, p] = J_j rho_pj
+            # a_kj = T_j h_kj by component (3, B, m, V); [g]x a = g x a, one (m, V) x (V, Pr) product per term
+            Tl = T.to(lo)
+            a = torch.stack([h[0] * Tl[:, None, :, x, 0] + h[1] * Tl[:, None, :, x, 1] + h[2] * Tl[:, None, :, x, 2]
+                             for x in range(3)])
+            gc = g.permute(2, 0, 1, 3).contiguous()  # (3, B, V, Pr)
+            out[..., self._rot_cols] = torch.stack(
+                [torch.bmm(a[z], gc[y]) - torch.bmm(a[y], gc[z]) for y, z in ((1, 2), (2, 0), (0, 1))], 2)
+        if self._str_cols.numel():
+            ps = self._str_cols.numel()
+            rl = rot.to(lo)
+            js = torch.zeros(B, m, 3 * ps, dtype=lo)
+            for c in range(3):  # E_c[b, j, a, p] = (R_j Sigma_pj)[a, c]; sum_j h_kj[c] E_c
+                e = torch.matmul(rl, self._sig_c[c]).reshape(B, V, 3 * ps)
+                js.baddbmm_(h[c], e)
+            out[..., self._str_cols] = js.reshape(B, m, 3, ps)
+        return out.double()
 
     def vertices(self, theta: torch.Tensor) -> torch.Tensor:
         _, T, _ = self.transforms(theta)
         return self.dm.solve(T)
+
+
+class DRShapeModel(LinearDRShapeModel):
+    """Eq. 4 combinations of a reference set: ``theta = [w_R (n), w_S (n)]``,
+    ``T_i = exp(sum w_R,l r_l,i) (I + sum w_S,l (S_l,i - I))``, an affine DR with the
+    ``2n`` directions ``(r_l, 0)`` and ``(0, S_l - I)``.
+
+    Args:
+        dr_basis: (n, V, 9) reference DRs (a ``ReferenceSet.dr``). Others: :class:`LinearDRShapeModel`.
+    """
+
+    def __init__(self, dr_basis, dm, ids=None, template=None, name: str = "dr", dtype=torch.float32):
+        basis = torch.as_tensor(np.asarray(dr_basis), dtype=torch.float64)
+        if basis.dim() != 3 or basis.shape[1:] != (dm.num_vertices, 9):
+            raise ValueError(f"dr_basis must be (n, {dm.num_vertices}, 9), got {tuple(basis.shape)}")
+        self.dr_basis = basis
+        self.n = int(basis.shape[0])
+        eye = torch.tensor([1.0, 0, 0, 1, 0, 1], dtype=torch.float64)
+        rot = torch.cat([basis[..., :3], torch.zeros_like(basis[..., 3:])], -1)
+        stretch = torch.cat([torch.zeros_like(basis[..., :3]), basis[..., 3:] - eye], -1)
+        dr0 = torch.cat([torch.zeros(dm.num_vertices, 3, dtype=torch.float64), eye.expand(dm.num_vertices, 6)], -1)
+        super().__init__(dr0, torch.cat([rot, stretch]), dm, ids=ids, template=template, name=name, dtype=dtype)
+
+
+class DRPCAShapeModel(LinearDRShapeModel):
+    """The DR PCA of a set of meshes: ``dr = mean + sum_p theta_p sqrt(var_p) c_p`` (``theta`` in
+    standard deviations), decoded by the mesh solve.
+
+    The paper's DR-PCA space (fitting model ``dr_pca``, over the built-in reference set): with
+    ``k`` components instead of Eq. 4's ``2n`` weights the Jacobian products are ``2n / k`` times
+    smaller, but rotation and stretch share one coefficient per direction, and on exaggerated
+    targets it fits worse than Eq. 4 (docs/fitting.md). The PCA is of the flat (V*9) DR vectors, unweighted.
+
+    Args:
+        drs: (N, V, 9) sample DRs (e.g. a ``ReferenceSet.dr``). k: components kept (at most N - 1).
+        Others: :class:`LinearDRShapeModel`.
+    """
+
+    def __init__(self, drs, dm, k: int = 40, ids=None, template=None, name: str = "dr_pca", dtype=torch.float32):
+        x = torch.as_tensor(np.asarray(drs), dtype=torch.float64)
+        if x.dim() != 3 or x.shape[1:] != (dm.num_vertices, 9) or x.shape[0] < 2:
+            raise ValueError(f"drs must be (N >= 2, {dm.num_vertices}, 9), got {tuple(x.shape)}")
+        mean = x.mean(0)
+        _, sv, vt = torch.linalg.svd((x - mean).reshape(len(x), -1), full_matrices=False)
+        k = min(int(k), len(x) - 1)
+        std = sv[:k] / np.sqrt(len(x) - 1)
+        self.explained_variance = std**2
+        super().__init__(mean, (vt[:k] * std[:, None]).reshape(k, dm.num_vertices, 9), dm, ids=ids,
+                         template=template, name=name, dtype=dtype)

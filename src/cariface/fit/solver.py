@@ -38,7 +38,7 @@ from cariface.utils.lm import marquardt_steps
 
 __all__ = ["DEFAULT_REGULARISER", "LandmarkFit", "fit_landmarks", "initial_pose_2d"]
 
-DEFAULT_REGULARISER = {"linear_id": 1e-2, "linear_id_exp": 1e-2, "dr": 1e-1}
+DEFAULT_REGULARISER = {"linear_id": 1e-2, "linear_id_exp": 1e-2, "dr": 1e-1, "dr_pca": 1e-2}
 """lambda per model name: one unit of theta costs as much as 0.1 % (linear) or 0.3 % (DR) of face size."""
 
 

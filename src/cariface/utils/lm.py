@@ -14,6 +14,22 @@ from typing import Any
 import torch
 
 
+def spd_solve(lhs: torch.Tensor, rhs: torch.Tensor) -> torch.Tensor:
+    """``lhs^-1 rhs`` for symmetric positive definite ``lhs`` (b, P, P), ``rhs`` (b, P) -> (b, P).
+
+    A damped Gauss-Newton matrix is SPD, so a batched Cholesky does the solve. Why not
+    ``torch.linalg.solve``: with an explicit ``torch.set_num_threads(n > 1)`` (the benchmarks
+    set it) torch 2.14's batched LU on CPU returns garbage pivots for b >= 2 and the solve
+    raises (MKL "DLASWP parameter 6"); Cholesky is unaffected. A problem whose factorisation
+    fails (not positive definite to precision) falls back to its own LU solve.
+    """
+    chol, info = torch.linalg.cholesky_ex(lhs)
+    out = torch.cholesky_solve(rhs[..., None], chol)[..., 0]
+    for i in (info != 0).nonzero()[:, 0].tolist():
+        out[i] = torch.linalg.solve(lhs[i], rhs[i])
+    return out
+
+
 def marquardt_steps(
     jtj: torch.Tensor,
     jtr: torch.Tensor,
@@ -48,7 +64,7 @@ def marquardt_steps(
             break
         mi = idx[pid]
         lhs = jtj[pid] + lam[mi, None, None] * torch.diag_embed(scale[pid])
-        step = -torch.linalg.solve(lhs, jtr[pid])
+        step = -spd_solve(lhs, jtr[pid])
         e_try, payload = trial(mi, step)
         ok = torch.isfinite(e_try) & (e_try < energy[mi])
         good = mi[ok]
