@@ -15,8 +15,11 @@ its figures (same crops, same metrics, same CED, same ms / image timing):
   its ground-truth landmarks (the ERT protocol of :mod:`cariface.eval.ert_baseline`;
   the network's crop is itself made from that box).
 
-The predictor lives outside the state dict (checkpoints stay small); the module
-that trained it tests with it directly.
+The predictor lives outside the state dict; a checkpoint carries its bytes
+(``checkpoint["cariface_ert"]``, a uint8 tensor plus its box settings, so it
+still loads with ``weights_only=True``), and the generic
+:func:`cariface.model.checkpoint.load_module` rebuilds the module with it
+(:meth:`ERTModule.from_checkpoint_dict`), as ``evaluate`` does for the network.
 """
 
 from __future__ import annotations
@@ -36,6 +39,34 @@ from cariface.model.module import TIMED_TEST_BATCHES, _plain, denormalize_images
 log = logging.getLogger(__name__)
 
 _VERSION = "ert-module-v1"
+ERT_KEY = "cariface_ert"
+
+
+def _predictor_bytes(baseline) -> dict:
+    """{predictor: uint8 tensor of the dlib .dat, pad, upsample} of an ERTBaseline."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = baseline.save(Path(tmp) / "ert.dat")
+        data = path.read_bytes()
+    return {"predictor": torch.frombuffer(bytearray(data), dtype=torch.uint8).clone(),
+            "pad": float(baseline.pad), "upsample": int(baseline.upsample)}
+
+
+def _predictor_from_bytes(node: dict, where: str):
+    import json
+    import tempfile
+
+    from cariface.eval.ert_baseline import ERTBaseline
+
+    if not isinstance(node, dict) or not isinstance(node.get("predictor"), torch.Tensor):
+        raise ValueError(f"{where}: {ERT_KEY} must hold the predictor bytes as a uint8 tensor")
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "ert.dat"
+        path.write_bytes(node["predictor"].to(torch.uint8).numpy().tobytes())
+        Path(f"{path}.json").write_text(json.dumps({"pad": float(node.get("pad", 0.1)),
+                                                    "upsample": int(node.get("upsample", 1))}))
+        return ERTBaseline.load(path)
 
 
 def _eval_dataset(datamodule):
@@ -77,6 +108,37 @@ class ERTModule(L.LightningModule):
         self._dummy = torch.nn.Parameter(torch.zeros(()), requires_grad=False)  # Lightning wants a device anchor
         self.test_outputs: dict[str, Any] = {}
         self._parts: list[dict[str, Any]] = []
+
+    # ---------------------------------------------------------- checkpoints
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        from cariface.geometry.template import template_to_tensors
+        from cariface.model.checkpoint import MODULE_KEY, TEMPLATE_KEY, module_target
+
+        checkpoint[TEMPLATE_KEY] = template_to_tensors(self.template)
+        checkpoint[MODULE_KEY] = module_target(self)
+        if self.baseline is not None:
+            checkpoint[ERT_KEY] = _predictor_bytes(self.baseline)
+
+    def on_load_checkpoint(self, checkpoint: dict) -> None:
+        if ERT_KEY in checkpoint:
+            self.baseline = _predictor_from_bytes(checkpoint[ERT_KEY], "ERT checkpoint")
+
+    @classmethod
+    def from_checkpoint_dict(cls, ckpt: dict, overrides: dict | None = None, map_location="cpu",
+                             where: str = "checkpoint") -> ERTModule:
+        """The module of a loaded checkpoint dict (``cariface.model.checkpoint.load_module``'s ERT branch)."""
+        from cariface.model.checkpoint import TEMPLATE_KEY
+
+        hp = dict(ckpt["hyper_parameters"])
+        hp.update(overrides or {})
+        tpl = load_template(ckpt[TEMPLATE_KEY]) if TEMPLATE_KEY in ckpt else None
+        model = cls(**hp, template_obj=tpl)
+        model.load_state_dict(ckpt["state_dict"])
+        if ERT_KEY not in ckpt:
+            raise ValueError(f"{where}: an ERT checkpoint without its predictor ({ERT_KEY}); "
+                             "it was saved before the predictor was trained")
+        model.baseline = _predictor_from_bytes(ckpt[ERT_KEY], where)
+        return model.to(map_location).eval()
 
     # ------------------------------------------------------------- training
     def _training_crops(self) -> tuple[np.ndarray, np.ndarray, list[str]]:

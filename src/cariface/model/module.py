@@ -436,9 +436,10 @@ class CariFaceModule(L.LightningModule):
 
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         from cariface.geometry.template import template_to_tensors
-        from cariface.model.checkpoint import TEMPLATE_KEY
+        from cariface.model.checkpoint import MODULE_KEY, TEMPLATE_KEY, module_target
 
         checkpoint[TEMPLATE_KEY] = template_to_tensors(self.template)
+        checkpoint[MODULE_KEY] = module_target(self)  # the Table 2 subclasses reload as themselves
         from cariface.model.input_spec import INPUT_KEY, InputSpec
 
         # the crop rule lives in the data module; store it so evaluate/predict need no flags
