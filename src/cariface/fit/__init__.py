@@ -8,12 +8,14 @@
 See docs/fitting.md.
 """
 
-from .models import DRShapeModel, LinearShapeModel, face_model_linear, fit_vertex_ids
+from .models import DRPCAShapeModel, DRShapeModel, LinearDRShapeModel, LinearShapeModel, face_model_linear, fit_vertex_ids
 from .solver import DEFAULT_REGULARISER, LandmarkFit, fit_landmarks, initial_pose_2d
 
 __all__ = [
     "DEFAULT_REGULARISER",
+    "DRPCAShapeModel",
     "DRShapeModel",
+    "LinearDRShapeModel",
     "LandmarkFit",
     "LinearShapeModel",
     "face_model_linear",

@@ -240,7 +240,7 @@ class LinearDRShapeModel:
             for c in range(3):  # E_c[b, j, a, p] = (R_j Sigma_pj)[a, c]; sum_j h_kj[c] E_c
                 e = torch.matmul(rl, self._sig_c[c]).reshape(B, V, 3 * ps)
                 js.baddbmm_(h[c], e)
-            out[..., self._str_cols] = js.reshape(B, m, 3, ps)
+            out[..., self._str_cols] += js.reshape(B, m, 3, ps)  # DR PCA directions have both parts
         return out.double()
 
     def vertices(self, theta: torch.Tensor) -> torch.Tensor:
