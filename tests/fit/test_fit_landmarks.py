@@ -102,3 +102,37 @@ def test_bad_targets_are_rejected(face_model):
 
     with pytest.raises(ValueError, match=r"\(B, 68, 2\)"):
         fit_landmarks(face_model_linear(face_model, False), torch.zeros(2, 5, 2), face_model.template)
+
+
+def test_dr_pca_jacobian_matches_finite_differences(face_model, bfm_dm):
+    """DR PCA directions move rotation and stretch together: both Jacobian blocks write the same columns."""
+    from cariface.fit import DRPCAShapeModel
+    from cariface.space.reference_set import builtin_reference_set
+
+    ref = builtin_reference_set(face_model, dm=bfm_dm)
+    m = DRPCAShapeModel(ref.dr, bfm_dm, k=6, template=face_model.template, dtype=torch.float64)
+    assert len(m._rot_cols) == len(m._str_cols) == m.num_params == 6
+    ids = torch.as_tensor(np.asarray(face_model.template.landmarks)).expand(2, 68)
+    c = torch.randn(2, 6, generator=torch.Generator().manual_seed(4), dtype=torch.float64)
+    J = m.jacobian(c, ids)
+    for p in range(6):
+        d = torch.zeros_like(c)
+        d[:, p] = 1e-4
+        fd = (m.points(c + d, ids) - m.points(c - d, ids)) / 2e-4
+        assert torch.allclose(J[..., p], fd, atol=1e-6 * fd.abs().max() + 1e-12), p
+    assert torch.allclose(m.points(c, ids), m.vertices(c)[:, face_model.template.landmarks], atol=1e-10)
+
+
+def test_aligned_vertex_rmse_removes_a_similarity_only():
+    from cariface.fit.table3 import aligned_vertex_rmse
+    from cariface.geometry.camera import euler_to_matrix
+
+    rng = np.random.default_rng(5)
+    true = rng.normal(size=(2, 50, 3))
+    ang = torch.tensor([[0.3, -1.0], [0.2, 0.4], [-0.1, 2.0]], dtype=torch.float64)
+    rot = euler_to_matrix(*ang).numpy()
+    moved = 1.7 * np.einsum("bij,bvj->bvi", rot, true) + np.array([1.0, -2.0, 3.0])
+    assert aligned_vertex_rmse(moved, true).max() < 1e-10
+    bent = moved.copy()
+    bent[:, 0] += 5.0  # a non-rigid change stays
+    assert aligned_vertex_rmse(bent, true).min() > 0.1

@@ -1,4 +1,4 @@
-# python -m cariface.fit data.root=DIR out=OUT [shape=dr|linear_id|linear_id_exp] (cariface.fit, docs/fitting.md)
+# python -m cariface.fit data.root=DIR out=OUT [shape=dr|dr_pca|linear_id|linear_id_exp] (cariface.fit, docs/fitting.md)
 # Reads the landmark-only Caricature-Data layout, writes the release layout that data=release trains on.
 defaults:
   - data: caricature_data
@@ -6,7 +6,7 @@ defaults:
 
 template: bfm
 out: ???                   # output folder (rerun the same command to resume)
-shape: dr                  # dr: Eq. 4 over the built-in reference set | linear_id (3DMM-like) | linear_id_exp (FaceWarehouse-like)
+shape: dr                  # dr: Eq. 4 over the built-in reference set | dr_pca: its 40-component DR PCA | linear_id (3DMM-like) | linear_id_exp (FaceWarehouse-like)
 batch_size: 8              # images fitted together
 progress: true
 fit:                       # cariface.fit.solver.fit_landmarks options

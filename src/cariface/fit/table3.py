@@ -12,7 +12,9 @@ table gives, per model:
 * landmark error after fitting: mean squared point distance (px^2, image
   pixels), mean point distance (px) and the same divided by the landmark box
   diagonal (``nme_diag``, %, comparable with the network's test figure);
-* seconds per face (wall clock of the batched fit, this machine);
+* seconds per face (wall clock of the batched fit, this machine), CPU seconds per face
+  (``time.process_time``, all threads, fit plus whole-mesh decoding: the steadier figure on
+  a shared machine) and the model's set-up seconds apart;
 * vertex error against the true mesh: RMSE after the best similarity
   alignment (rotation, translation, scale: the weak-perspective fit cannot
   know the mesh's absolute size), template units and % of the true mesh's
@@ -81,11 +83,13 @@ def table3(data, num: int = 40, split: str = "test", models=("linear_id", "linea
         model = build_model(name, fm)
         setup = time.perf_counter() - start
         preds, verts, secs = [], [], 0.0
+        cpu0 = time.process_time()
         for k in range(0, len(recs), batch_size):
             res = fit_landmarks(model, torch.as_tensor(target[k : k + batch_size]), fm.template, **(fit_options or {}))
             secs += res.seconds
             preds.append(res.landmarks.numpy())
             verts.append(model.vertices(res.theta).detach().numpy())
+        cpu = time.process_time() - cpu0  # includes decoding the whole meshes for the vertex error
         pred, vert = np.concatenate(preds), np.concatenate(verts)
         errs = landmark_errors(pred, target)
         sq = ((pred - target) ** 2).sum(-1).mean(-1)
@@ -93,7 +97,7 @@ def table3(data, num: int = 40, split: str = "test", models=("linear_id", "linea
         diag = np.linalg.norm(true.max(1) - true.min(1), axis=1)
         rows.append({"method": name, "images": len(recs), "landmark_mse_px2": float(sq.mean()),
                      "mean_px": float(errs["mean_px"].mean()), "nme_diag_pct": 100 * float(errs["nme_diag"].mean()),
-                     "s_per_face": secs / len(recs), "setup_s": setup, "vertex_rmse": float(v_rmse.mean()),
+                     "s_per_face": secs / len(recs), "cpu_s_per_face": cpu / len(recs), "setup_s": setup, "vertex_rmse": float(v_rmse.mean()),
                      "vertex_rmse_pct_diag": 100 * float((v_rmse / diag).mean())})
     if network:
         m = json.loads((Path(network) / "metrics.json").read_text())
@@ -101,13 +105,16 @@ def table3(data, num: int = 40, split: str = "test", models=("linear_id", "linea
                      "images": int(m.get("test/num_images", 0)), "landmark_mse_px2": float("nan"),
                      "mean_px": m.get("test/mean_px", float("nan")),
                      "nme_diag_pct": 100 * m.get("test/nme_diag", float("nan")),
-                     "s_per_face": m.get("test/ms_per_image", float("nan")) / 1000.0, "setup_s": float("nan"),
+                     "s_per_face": m.get("test/ms_per_image", float("nan")) / 1000.0, "cpu_s_per_face": float("nan"),
+                     "setup_s": float("nan"),
                      "vertex_rmse": m.get("test/vertex_rmse", float("nan")), "vertex_rmse_pct_diag": float("nan")})
-    head = ("| method | images | landmark MSE (px^2) | mean error (px) | NME diag (%) | s / face | "
-            "vertex RMSE (aligned, template units) | vertex RMSE (% diag) |\n|---|---:|---:|---:|---:|---:|---:|---:|\n")
+    head = ("| method | images | landmark MSE (px^2) | mean error (px) | NME diag (%) | s / face | CPU s / face | "
+            "set-up s | vertex RMSE (aligned, template units) | vertex RMSE (% diag) |\n"
+            "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n")
     body = "".join(
         f"| {r['method']} | {r['images']} | {r['landmark_mse_px2']:.3f} | {r['mean_px']:.3f} | {r['nme_diag_pct']:.2f} | "
-        f"{r['s_per_face']:.3f} | {r['vertex_rmse']:.4f} | {r['vertex_rmse_pct_diag']:.2f} |\n" for r in rows)
+        f"{r['s_per_face']:.3f} | {r['cpu_s_per_face']:.3f} | {r['setup_s']:.2f} | {r['vertex_rmse']:.4f} | "
+        f"{r['vertex_rmse_pct_diag']:.2f} |\n" for r in rows)
     return head + body, rows
 
 
