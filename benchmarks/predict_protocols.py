@@ -7,12 +7,14 @@ except through the box where that is the protocol):
 
 * ``gt box``: the crop around the true landmarks' box (the training crop rule), one pass;
 * ``gt box + refine``: the same, then re-cropped from the predicted landmarks;
-* ``detector, refine N``: dlib's HOG box mapped by its calibration, N re-crops from the
-  prediction; an image where no face is found falls back to the whole picture and is
-  scored like the others (counted in "faces found");
+* ``detector D, refine N``: the box of detector D (``--detectors``; ``auto`` is the chain
+  dlib HOG -> HOG retry -> dlib CNN) mapped by the calibration of the stage that found it,
+  N re-crops from the prediction; an image where no face is found falls back to the whole
+  picture and is scored like the others (counted in "faces found");
 * ``whole image, refine 1``: no detector at all.
 
-Prints a markdown table: protocol, faces found, images scored, mean and median NME iod.
+Prints a markdown table: protocol, faces found, images scored, mean and median NME iod;
+then, per detector, which stage found how many faces and the seconds per image each stage took.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ def main(argv=None) -> None:
     ap.add_argument("--ckpt", required=True)
     ap.add_argument("--root", default=str(REPO.parent / "shared/reference/caricature_data_dev"))
     ap.add_argument("--refine", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--detectors", nargs="+", default=["auto", "dlib_hog"])
     args = ap.parse_args(argv)
 
     from cariface import Predictor
@@ -43,8 +46,7 @@ def main(argv=None) -> None:
     gt_boxes = [np.r_[g.min(0), g.max(0)] for g in gts]
     print(f"{len(recs)} labelled images in {args.root} ({len(skipped)} unreadable, left out); checkpoint {args.ckpt}")
     plain = Predictor.from_checkpoint(args.ckpt, refine_passes=0)
-    det = Predictor.from_checkpoint(args.ckpt, detector="dlib_hog")
-    rows = []
+    rows, stages = [], {}
 
     def score(name, preds, seconds):
         nme = landmark_errors(np.stack([p.landmarks for p in preds]), gts)["nme_iod"]
@@ -55,16 +57,44 @@ def main(argv=None) -> None:
         t = time.perf_counter()
         preds = plain.predict_batch(rgbs, boxes=gt_boxes, refine_passes=r)
         score("gt box" + (" + refine 1" if r else ""), preds, time.perf_counter() - t)
-    for r in args.refine:
-        t = time.perf_counter()
-        preds = det.predict_batch(rgbs, refine_passes=r)
-        score(f"detector (dlib HOG), refine {r}", preds, time.perf_counter() - t)
+    for d in args.detectors:
+        det = Predictor.from_checkpoint(args.ckpt, detector=d)
+        for r in args.refine:
+            t = time.perf_counter()
+            preds = det.predict_batch(rgbs, refine_passes=r)
+            score(f"detector {d}, refine {r}", preds, time.perf_counter() - t)
+        stages[d] = _stage_table(preds, [Path(r.image_path).name for r in recs])
     t = time.perf_counter()
     score("whole image, refine 1", plain.predict_batch(rgbs, refine_passes=1), time.perf_counter() - t)
     print("| protocol | faces found | images scored | NME iod mean | NME iod median | ms / image |")
     print("| --- | ---: | ---: | ---: | ---: | ---: |")
     for name, found, n, mean, med, ms in rows:
         print(f"| {name} | {found} / {n} | {n} | {mean:.1f} % | {med:.1f} % | {ms:.0f} |")
+    for d, table in stages.items():
+        print(f"\ndetector {d}, per stage (last run):")
+        print("| stage | ran on | found faces in | s / image it ran on | images |")
+        print("| --- | ---: | ---: | ---: | --- |")
+        for name, st in table.items():
+            print(f"| {name} | {st['ran']} | {st['found']} | {st['seconds'] / max(1, st['ran']):.2f} | "
+                  f"{' '.join(st['images'])} |")
+
+
+def _stage_table(preds, names) -> dict:
+    """{stage: ran, found, seconds, images found} from the predictions' ``detector_stages`` (or their box source)."""
+    table: dict[str, dict] = {}
+    for p, name in zip(preds, names):
+        tried = p.info.get("detector_stages") or [{"stage": p.info.get("detector"), "found": p.info.get("detections", 0),
+                                                    "seconds": float("nan")}]
+        for t in tried:
+            st = table.setdefault(t["stage"], {"ran": 0, "found": 0, "seconds": 0.0, "images": []})
+            st["ran"] += 1
+            st["seconds"] += t["seconds"]
+            if t["found"]:
+                st["found"] += 1
+                st["images"].append(name)
+        if not p.face_found:
+            table.setdefault("none (whole image)", {"ran": 0, "found": 0, "seconds": 0.0, "images": []})["images"].append(name)
+    return table
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """The user facade: a checkpoint in, landmarks, meshes and files out.
 
     from cariface import Predictor
-    pred = Predictor.from_checkpoint("best.ckpt", detector="dlib_hog")   # detector optional
+    pred = Predictor.from_checkpoint("best.ckpt", detector="auto")   # detector optional (auto: HOG, retry, CNN)
     out = pred.predict("face.jpg")                 # or an (H, W, 3) uint8 RGB array; box= / landmarks= optional
     out.landmarks, out.vertices_image              # (68, 2) image px, (V, 3) posed mesh in image px
     out.save("results", "face", image)             # NAME.txt / .obj / _canonical.obj / .json / _overlay.jpg
@@ -76,7 +76,8 @@ class Predictor:
         model: a CariFaceModule (eval mode is set here).
         spec: the input the model was trained on (None: defaults with the model's image size).
         detector: None (no detection: given box / landmarks or the whole image), a name
-            ("dlib_hog", "opencv_haar") or an object with ``detect(rgb) -> (N, 5)``.
+            ("auto", "dlib_hog", "dlib_mmod", "opencv_haar") or an object with ``detect(rgb) -> (N, 5)``
+            (a :class:`~cariface.detect.DetectorChain` also records which of its stages found the face).
         refine_passes: re-crops from the predicted landmarks after the first pass (0 by default:
             with the demo checkpoint every pass made the development NME worse, docs/predict.md).
         device: where the network runs.
@@ -131,14 +132,23 @@ class Predictor:
             b = _check_box(box)
             return make_crop(*square_from_box(b, k), S), b, "box", {}
         if self.detector is not None and self.spec.crop_mode == "landmarks":
-            found = self.detector.detect(rgb)
-            info = {"detector": self.detector.name, "detections": int(len(found))}
+            staged = getattr(self.detector, "detect_staged", None)
+            if staged is not None:  # a chain: the stage that found the face and its own calibration
+                res = staged(rgb)
+                found, stage, calibration = res.boxes, res.stage, res.calibration
+                info = {"detector": self.detector.name, "detections": int(len(found)), "detector_stage": stage,
+                        "detector_stages": res.tried}
+                if getattr(self.detector, "skipped", None):
+                    info["detector_stages_skipped"] = dict(self.detector.skipped)
+            else:
+                found, stage, calibration = self.detector.detect(rgb), self.detector.name, self.detector.calibration
+                info = {"detector": self.detector.name, "detections": int(len(found))}
             if len(found):
                 det = found[0]
-                lm_box = self.detector.calibration.landmark_box(det[:4])
+                lm_box = calibration.landmark_box(det[:4])
                 info["detector_box"] = [float(v) for v in det[:4]]
                 info["detector_score"] = float(det[4])
-                return make_crop(*square_from_box(lm_box, k), S), lm_box, f"detector:{self.detector.name}", info
+                return make_crop(*square_from_box(lm_box, k), S), lm_box, f"detector:{stage}", info
             return make_crop((w - 1) / 2, (h - 1) / 2, float(max(h, w)), S), None, "whole_image", info
         return make_crop((w - 1) / 2, (h - 1) / 2, float(max(h, w)), S), None, "whole_image", {}
 
@@ -287,7 +297,9 @@ class Predictor:
             progress: show a progress bar.
         Returns:
             summary dict: ``images``, ``done``, ``already_done``, ``skipped`` ({name: reason}),
-            ``face_not_found`` (names predicted on the whole image), written to ``out/summary.json``.
+            ``face_not_found`` (names predicted on the whole image), ``found_by`` ({box source, e.g.
+            ``detector:dlib_hog_retry`` or ``whole_image``: names} of this run's images), written to
+            ``out/summary.json``.
         """
         import json
 
@@ -303,7 +315,7 @@ class Predictor:
             raise ValueError(f"input images share file stems {dup[:5]}; outputs NAME.* would collide")
         todo = [p for p in paths if redo or not (out / f"{p.stem}.json").is_file()]
         summary = {"images": len(paths), "done": 0, "already_done": len(paths) - len(todo), "skipped": {},
-                   "face_not_found": []}
+                   "face_not_found": [], "found_by": {}}
         bar = tqdm(total=len(todo), unit="image", desc="predict", disable=not progress)
         for path, pred, extra in self.predict_folder(todo, batch_size, num_workers, refine_passes,
                                                      keep_images=overlay):
@@ -319,6 +331,7 @@ class Predictor:
             summary["done"] += 1
             if not pred.face_found:
                 summary["face_not_found"].append(path.name)
+            summary["found_by"].setdefault(pred.box_source, []).append(path.name)
         bar.close()
         atomic_write_text(out / "summary.json", json.dumps(summary, indent=1))
         return summary

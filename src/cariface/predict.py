@@ -33,7 +33,8 @@ def run(cfg: DictConfig) -> dict:
         lm = None if cfg.get("landmarks") is None else read_landmarks(cfg.landmarks)
         p = pred.predict(rgb, box=None if cfg.get("box") is None else list(cfg.box), landmarks=lm)
         p.save(out, paths[0].stem, rgb if cfg.overlay else None)
-        summary = {"images": 1, "done": 1, "already_done": 0, "skipped": {}, "face_not_found": []}
+        summary = {"images": 1, "done": 1, "already_done": 0, "skipped": {}, "face_not_found": [],
+                   "found_by": {p.box_source: [paths[0].name]}}
     else:
         summary = pred.save_folder(cfg.input, out, redo=bool(cfg.redo), overlay=bool(cfg.overlay),
                                    batch_size=int(cfg.batch_size), num_workers=int(cfg.num_workers),
@@ -41,6 +42,8 @@ def run(cfg: DictConfig) -> dict:
     log.info("%d images: %d done, %d already done, %d skipped, %d with no face found (whole image used)",
              summary["images"], summary["done"], summary["already_done"], len(summary["skipped"]),
              len(summary["face_not_found"]))
+    if summary.get("found_by"):
+        log.info("face boxes by source: %s", ", ".join(f"{k} {len(v)}" for k, v in sorted(summary["found_by"].items())))
     for name, why in summary["skipped"].items():
         log.warning("skipped %s: %s", name, why)
     for name in summary["face_not_found"]:

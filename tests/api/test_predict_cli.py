@@ -27,14 +27,22 @@ def test_folder_reports_corrupt_and_faceless_and_exit_status(tiny_ckpt, tmp_path
     src = _folder(tmp_path / "in")
     env = {**os.environ, "WANDB_MODE": "disabled"}
     cmd = [sys.executable, "-m", "cariface.predict", f"ckpt_path={tiny_ckpt}", f"input={src}",
-           f"out={tmp_path / 'out'}", "detector=dlib_hog", "progress=false"]
+           f"out={tmp_path / 'out'}", "detector=auto", "progress=false"]
     res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr[-3000:]
     summary = json.loads((tmp_path / "out/summary.json").read_text())
     assert summary["images"] == 4 and summary["done"] == 3
     assert list(summary["skipped"]) == ["corrupt.jpg"] and "corrupt.jpg" in summary["skipped"]["corrupt.jpg"]
     assert "blank.jpg" in summary["face_not_found"]
-    assert json.loads((tmp_path / "out/blank.json").read_text())["box_source"] == "whole_image"
+    blank = json.loads((tmp_path / "out/blank.json").read_text())
+    assert blank["box_source"] == "whole_image" and blank["detector"] == "auto" and blank["detector_stage"] is None
+    # the face-less image went through the whole chain, in order (the CNN stage only where installed)
+    stages = [t["stage"] for t in blank["detector_stages"]]
+    assert stages[:2] == ["dlib_hog", "dlib_hog_retry"] and stages[2:] in ([], ["dlib_mmod"])
+    assert (stages[2:] == []) == ("dlib_mmod" in blank.get("detector_stages_skipped", {}))
+    # every processed image is listed under how its box was found
+    assert sorted(sum(summary["found_by"].values(), [])) == ["blank.jpg", "good0.png", "good1.png"]
+    assert "blank.jpg" in summary["found_by"]["whole_image"]
     for stem in ("good0", "good1", "blank"):
         for suffix in (".txt", ".obj", "_canonical.obj", "_overlay.jpg", ".json"):
             assert (tmp_path / "out" / f"{stem}{suffix}").stat().st_size > 0, stem + suffix

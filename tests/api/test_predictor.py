@@ -118,6 +118,38 @@ def test_custom_detector_calibration_and_fallback(tiny_ckpt):
     np.testing.assert_allclose(none.crop, make_crop(59.5, 44.5, 120, 32))
 
 
+def test_chain_stage_and_calibration_reach_the_prediction(tiny_ckpt):
+    from cariface import Predictor
+    from cariface.detect import BoxCalibration, DetectorChain
+
+    class Fixed:
+        def __init__(self, name, boxes, calibration):
+            self.name, self.calibration = name, calibration
+            self.boxes = np.asarray(boxes, float).reshape(-1, 5)
+
+        def detect(self, rgb):
+            return self.boxes
+
+    img = face_picture()
+    chain = DetectorChain([Fixed("first", [], BoxCalibration()),
+                           Fixed("second", [[20, 10, 60, 50, 0.5]], BoxCalibration(dx=0.1, dy=0.2, scale=1.5))],
+                          skipped={"third": "weights absent"})
+    out = Predictor.from_checkpoint(tiny_ckpt, detector=chain, refine_passes=0).predict(img)
+    # the second stage's box through the second stage's calibration (not the chain's first one)
+    np.testing.assert_allclose(out.box, [14, 8, 74, 68])
+    assert out.box_source == "detector:second" and out.face_found
+    info = out.to_json()
+    assert info["detector"] == "auto"
+    assert info["detector_stage"] == "second" and [t["stage"] for t in info["detector_stages"]] == ["first", "second"]
+    assert info["detector_stages_skipped"] == {"third": "weights absent"}
+    json.dumps(info)  # plain types
+    # a face-less picture through a chain where nobody finds a face: whole image, every stage tried
+    none = DetectorChain([Fixed("first", [], BoxCalibration()), Fixed("second", [], BoxCalibration())])
+    out = Predictor.from_checkpoint(tiny_ckpt, detector=none, refine_passes=0).predict(img)
+    assert out.box_source == "whole_image" and not out.face_found and out.info["detector_stage"] is None
+    assert [t["stage"] for t in out.info["detector_stages"]] == ["first", "second"]
+
+
 def test_spec_from_checkpoint_changes_the_crop(tiny_ckpt, tmp_path):
     from cariface import Predictor
     from cariface.model.input_spec import INPUT_KEY

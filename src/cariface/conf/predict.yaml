@@ -5,7 +5,7 @@
 ckpt_path: ???
 input: ???                 # an image file or a folder of images (jpg, png, webp, bmp, tif)
 out: ???                   # output folder
-detector: dlib_hog         # dlib_hog | opencv_haar | none (none: the whole image is the face crop)
+detector: auto             # auto (HOG, HOG retry, CNN if installed) | dlib_hog | dlib_mmod | opencv_haar | none (none: whole image)
 refine_passes: 0           # re-crops from the predicted landmarks after the first pass (0: measured best, docs/predict.md)
 box: null                  # [x_min, y_min, x_max, y_max] px: your own face box (single image input)
 landmarks: null            # a 68-line "x y" file to crop around (single image input)
