@@ -49,8 +49,10 @@ log = logging.getLogger(__name__)
 # Fitted with `python -m cariface.detect.calibrate` on 300 synthetic caricatures of the demo set
 # (docs/predict.md has the command and the run): the landmark box sits lower than dlib's box (the chin).
 HOG_CALIBRATION = BoxCalibration(dx=-0.003, dy=0.117, scale=0.992, fitted_on=246)
-# Not fitted on synthetic caricatures yet (docs/predict.md): identity until measured.
-MMOD_CALIBRATION = BoxCalibration(dx=0.0, dy=0.0, scale=1.0, fitted_on=0)
+# Fitted with `python -m cariface.detect.calibrate --detector dlib_mmod --upscale 2` on 100 synthetic
+# caricatures (224 px renders of a 120-sample set, seed 7; docs/predict.md): like HOG's, the landmark box
+# sits lower than the detector's box.
+MMOD_CALIBRATION = BoxCalibration(dx=0.021, dy=0.153, scale=1.032, fitted_on=95)
 # Not fitted: this environment's OpenCV 5 has no cascade classifier. Identity until measured.
 HAAR_CALIBRATION = BoxCalibration(dx=0.0, dy=0.0, scale=1.0, fitted_on=0)
 
