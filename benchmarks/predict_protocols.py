@@ -14,7 +14,8 @@ except through the box where that is the protocol):
 * ``whole image, refine 1``: no detector at all.
 
 Prints a markdown table: protocol, faces found, images scored, mean and median NME iod;
-then, per detector, which stage found how many faces and the seconds per image each stage took.
+then, per detector, which stage found how many faces and the seconds per image each stage took
+(a chain's stages time themselves; a single detector shows "-").
 """
 
 from __future__ import annotations
@@ -75,7 +76,8 @@ def main(argv=None) -> None:
         print("| stage | ran on | found faces in | s / image it ran on | images |")
         print("| --- | ---: | ---: | ---: | --- |")
         for name, st in table.items():
-            print(f"| {name} | {st['ran']} | {st['found']} | {st['seconds'] / max(1, st['ran']):.2f} | "
+            sec = st["seconds"] / max(1, st["ran"])
+            print(f"| {name} | {st['ran']} | {st['found']} | {'-' if sec != sec else f'{sec:.2f}'} | "
                   f"{' '.join(st['images'])} |")
 
 
