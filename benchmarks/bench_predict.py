@@ -1,6 +1,7 @@
 """Milliseconds per image of prediction, by stage, eager torch vs ONNX Runtime, beside the bare backbone.
 
     .venv/bin/python benchmarks/bench_predict.py [--ckpt CKPT] [--images DIR] [--batches 1 32] [--threads 2]
+                                                 [--threads 1 --clock cpu]
 
 Stages, per image: decode (read the file), detect (dlib HOG), crop (warp + normalise),
 network + solve (eager: encoder, decoder, sparse mesh solve, contour rule, projection;
@@ -58,13 +59,16 @@ def _images(folder: str | None, n: int) -> list[Path]:
     return paths
 
 
+CLOCK = time.perf_counter
+
+
 def _time(fn, repeats: int) -> float:
-    """Best of ``repeats`` wall-clock seconds of fn() (best: the least disturbed by other load)."""
+    """Best of ``repeats`` seconds of fn() on :data:`CLOCK` (best: the least disturbed by other load)."""
     best = float("inf")
     for _ in range(repeats):
-        t = time.perf_counter()
+        t = CLOCK()
         fn()
-        best = min(best, time.perf_counter() - t)
+        best = min(best, CLOCK() - t)
     return best
 
 
@@ -77,8 +81,16 @@ def main(argv=None) -> None:
     ap.add_argument("--batches", type=int, nargs="+", default=[1, 32])
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--clock", choices=("wall", "cpu"), default="wall",
+                    help="cpu: this thread's CPU time, with --threads 1 (robust on a machine busy with other "
+                         "work, where wall-clock times of multi-threaded torch swing many-fold)")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
+    if args.clock == "cpu":
+        if args.threads != 1:
+            ap.error("--clock cpu counts the calling thread only: use it with --threads 1")
+        global CLOCK
+        CLOCK = time.thread_time
 
     from cariface.data.formats import read_image
     from cariface.detect import make_detector
@@ -86,7 +98,7 @@ def main(argv=None) -> None:
 
     pred, label = _model(args.ckpt, args.image_size)
     paths = _images(args.images, args.num_images)
-    print(f"model: {label}; {len(paths)} images; torch threads {args.threads}")
+    print(f"model: {label}; {len(paths)} images; torch threads {args.threads}; clock {args.clock}")
     rows: dict[str, float] = {}
     rgbs = []
     rows["decode"] = _time(lambda: rgbs.__setitem__(slice(None), [read_image(p) for p in paths]), 1) / len(paths)

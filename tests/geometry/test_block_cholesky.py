@@ -86,6 +86,25 @@ def test_all_backends_reconstruct_the_same_mesh(cap_template):
         assert torch.allclose(m.decode(dr.float()).double(), out["cholmod"], atol=2e-5), b
 
 
+def test_auto_backend_takes_cholmod_for_a_few_faces_and_blocks_for_many(cap_template):
+    from cariface.geometry.deformation import AUTO_SMALL_BATCH
+    from cariface.geometry.solve import SparseCholesky
+
+    auto = DeformationModel(cap_template)
+    few = AUTO_SMALL_BATCH["cpu"][1]
+    assert auto.resolved_backend("cpu", 1) == auto.resolved_backend("cpu", few) == "cholmod"
+    assert auto.resolved_backend("cpu", few + 1) == auto.resolved_backend("cpu") == "sparse"
+    assert isinstance(auto.solver("cpu", 1), SparseCholesky) and isinstance(auto.solver("cpu", 32), BlockCholesky)
+    assert DeformationModel(cap_template, backend="sparse").resolved_backend("cpu", 1) == "sparse"  # asked for
+    torch.manual_seed(4)
+    dr = auto.identity_dr(few + 1) + 0.05 * torch.randn(few + 1, cap_template.num_vertices, 9)
+    wide = auto.decode(dr)  # the block solver
+    # one face at a time through CHOLMOD: the same meshes to float32 round-off (each float32
+    # backend is within 2e-5 of float64, above, so within 4e-5 of each other)
+    for i in range(few):
+        torch.testing.assert_close(auto.decode(dr[i : i + 1])[0], wide[i], atol=4e-5, rtol=0)
+
+
 def test_full_precision_matmul_turns_tf32_off_for_cuda_only_and_restores_it():
     from cariface.geometry.solve import full_precision_matmul
 

@@ -75,3 +75,20 @@ def test_decoder_reaches_minus_one_sigma_along_the_first_component():
         opt.step()
     coeff = (dec(code).reshape(-1).detach().double().numpy() - mean) @ comp[0] / 2.0
     assert coeff == pytest.approx(-1.0, abs=0.02)
+
+
+def test_one_face_path_matches_the_linear_layer_and_trains():
+    torch.manual_seed(0)
+    dec = ShapeDecoder(50, in_dim=12, hidden=(16, 20))
+    with torch.no_grad():
+        dec.last.weight.normal_(0, 0.1)
+        dec.last.bias.normal_(0, 1.0)
+    code = torch.randn(3, 12)
+    ref = dec.last(dec.body(code)).reshape(3, 50, 9)
+    for i in range(3):  # batch 1 takes the matrix-vector path: the values of the linear layer's
+        one = dec(code[i : i + 1])
+        assert one.shape == (1, 50, 9)
+        torch.testing.assert_close(one[0], ref[i], rtol=1e-6, atol=1e-6)
+    code1 = code[:1].clone().requires_grad_(True)
+    dec(code1).square().sum().backward()
+    assert dec.last.weight.grad is not None and code1.grad is not None and code1.grad.abs().sum() > 0

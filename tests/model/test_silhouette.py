@@ -101,3 +101,26 @@ def test_visibility_mode_needs_faces():
     with pytest.raises(ValueError, match="faces"):
         update_landmark_ids(verts, pose, torch.as_tensor(tpl.landmarks), torch.as_tensor(tpl.contour_candidates),
                             mode="visibility")
+
+
+def test_visibility_rule_on_the_sub_mesh_matches_the_full_update(face_model):
+    from cariface.model.silhouette import VisibilityRule
+
+    tpl, verts, _ = _bfm_pose(face_model, 0.0)
+    lm, cand, faces = (torch.as_tensor(a) for a in (tpl.landmarks, tpl.contour_candidates, tpl.faces))
+    rule = VisibilityRule(lm, cand, faces)
+    assert len(rule.sub) < tpl.num_vertices // 3  # the point: a part of the mesh (1493 of 5799 here)
+    g = torch.Generator().manual_seed(0)
+    B = 64  # deformed faces under many head turns, float32 (the network's dtype) and float64
+    v = verts.repeat(B, 1, 1) * (1 + 0.15 * torch.randn(B, 1, 3, generator=g, dtype=verts.dtype))
+    v = v + 0.02 * v.abs().max() * torch.randn(v.shape, generator=g, dtype=v.dtype)
+    v = v - v.mean(1, keepdim=True)
+    rotvec = torch.stack([torch.empty(B).uniform_(-0.5, 0.5, generator=g),
+                                  torch.empty(B).uniform_(-1.2, 1.2, generator=g),
+                                  torch.empty(B).uniform_(-0.4, 0.4, generator=g)], 1)
+    pose = torch.cat([torch.full((B, 1), 150.0), rotvec, torch.full((B, 2), 112.0)], 1).to(v.dtype)
+    for dt in (torch.float32, torch.float64):
+        full = update_landmark_ids(v.to(dt), pose.to(dt), lm, cand, mode="visibility", faces=faces)
+        fast = rule(v.to(dt), pose.to(dt))
+        assert (full[:, :17] != lm[:17]).any()  # the turns do move contour landmarks
+        assert torch.equal(fast, full)

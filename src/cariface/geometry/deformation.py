@@ -32,6 +32,11 @@ _BACKENDS = ("auto", "sparse", "cholmod", "dense")
 # been measured yet (no GPU lent so far): "dense" stays the unmeasured choice until
 # gpu_check.py prints the entry to put here.
 AUTO_BACKEND = {"cpu": "sparse", "cuda": "dense"}
+# ...except for a few faces at a time (prediction at batch 1): the block solver's per-front
+# loop costs about 4-5 ms whatever the number of right-hand sides, CHOLMOD's about 1 ms
+# for one face (benchmarks/bench_predict.py, docs/benchmarks.md). Up to this many faces on
+# the CPU, backend="auto" solves with "cholmod"; the two agree to float32 round-off (1e-5).
+AUTO_SMALL_BATCH = {"cpu": ("cholmod", 4)}
 
 
 class _DeviceState(NamedTuple):
@@ -167,16 +172,21 @@ class DeformationModel(torch.nn.Module):
             )
         return self._states[key]
 
-    def resolved_backend(self, device: torch.device) -> str:
-        """The solve backend used on ``device`` ("sparse", "cholmod" or "dense")."""
+    def resolved_backend(self, device: torch.device, batch: int | None = None) -> str:
+        """The solve backend used on ``device`` ("sparse", "cholmod" or "dense") for ``batch`` meshes
+        (None: the backend of wide solves)."""
         if self.backend != "auto":
             return self.backend
-        return AUTO_BACKEND.get(torch.device(device).type, "sparse")
+        kind = torch.device(device).type
+        small = AUTO_SMALL_BATCH.get(kind)
+        if small is not None and batch is not None and 0 < int(batch) <= small[1]:
+            return small[0]
+        return AUTO_BACKEND.get(kind, "sparse")
 
-    def solver(self, device: torch.device | str = "cpu") -> SPDSolver:
-        """The prefactored reconstruction system on ``device`` (built on first use)."""
+    def solver(self, device: torch.device | str = "cpu", batch: int | None = None) -> SPDSolver:
+        """The prefactored reconstruction system on ``device`` for ``batch`` meshes (built on first use)."""
         device = torch.device(device)
-        backend = self.resolved_backend(device)
+        backend = self.resolved_backend(device, batch)
         key = (str(device), backend)
         if key not in self._solvers:
             if backend == "sparse":
@@ -299,7 +309,7 @@ class DeformationModel(torch.nn.Module):
         """
         T = self._check_last(T, (3, 3), "T")
         N, Nt = self._rhs_matrix(T.device, T.dtype)
-        return transform_solve(T, N, Nt, self.solver(T.device))
+        return transform_solve(T, N, Nt, self.solver(T.device, batch=T.shape[0]))
 
     def vertex_operator(self, ids) -> torch.Tensor:
         """The rows of the linear map ``T -> solve(T)`` for some vertices.

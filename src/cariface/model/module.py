@@ -271,8 +271,20 @@ class CariFaceModule(L.LightningModule):
         return bool(self.hparams.silhouette_update and self.hparams.get("eval_contour", "visibility") == "visibility")
 
     def eval_landmark_ids(self, vertices, pose):
-        """(B,68) landmark vertex ids of :meth:`predict_eval_landmarks` (label-free)."""
-        return self.landmark_ids_for(vertices, pose, None, silhouette=self.eval_uses_silhouette, mode="visibility")
+        """(B,68) landmark vertex ids of :meth:`predict_eval_landmarks` (label-free).
+
+        The visibility rule runs on the sub-mesh it reads (:class:`~cariface.model.silhouette.VisibilityRule`):
+        the same ids as the full-mesh update, without the normals of every vertex.
+        """
+        if not self.eval_uses_silhouette:
+            return self.landmark_ids_for(vertices, pose, None, silhouette=False, mode="visibility")
+        rule = self.__dict__.get("_visibility_rule")
+        if rule is None:  # built once from the constant id buffers (a plain attribute: not in the state dict)
+            from cariface.model.silhouette import VisibilityRule
+
+            rule = VisibilityRule(self.landmark_ids, self.contour_candidates, self.faces)
+            self.__dict__["_visibility_rule"] = rule
+        return rule(vertices, pose)
 
     def predict_eval_landmarks(self, vertices, pose):
         """Label-free landmarks (B,68,2) crop pixels: the one path of validation, test, evaluate and Predictor.

@@ -31,7 +31,7 @@ from cariface.geometry.normals import vertex_normals
 FACING_THRESHOLD = 0.05  # camera-frame normal z above which a contour vertex counts as facing the camera
 
 
-def _visibility_choice(vertices, pose, landmark_ids, candidates, faces, pix, normals=None) -> torch.Tensor:
+def _visibility_choice(vertices, pose, landmark_ids, candidates, faces, pix, normals=None, centre=None) -> torch.Tensor:
     """(B, 17) chosen candidate positions or -1 where the fixed vertex is kept."""
     if normals is None:
         if faces is None:
@@ -41,7 +41,8 @@ def _visibility_choice(vertices, pose, landmark_ids, candidates, faces, pix, nor
     K = candidates.shape[1]
     nz_c = nz[:, candidates.reshape(-1)].reshape(-1, NUM_CONTOUR, K)
     cross = (nz_c[..., :-1] <= 0) & (nz_c[..., 1:] > 0)  # (B, 17, K-1)
-    centre = project(vertices.mean(1, keepdim=True), pose)  # (B, 1, 2)
+    if centre is None:
+        centre = project(vertices.mean(1, keepdim=True), pose)  # (B, 1, 2)
     out = (pix[..., :-1, :] - centre[:, :, None, :]).norm(dim=-1)
     k = torch.where(cross, out, torch.full_like(out, -float("inf"))).argmax(-1)  # (B, 17)
     a = torch.gather(nz_c, 2, k[..., None])[..., 0].abs()
@@ -71,6 +72,7 @@ def update_landmark_ids(
     mode: str = "label",
     faces: torch.Tensor | None = None,
     normals: torch.Tensor | None = None,
+    centre: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Per-sample landmark vertex ids with the contour ids re-chosen.
 
@@ -84,6 +86,9 @@ def update_landmark_ids(
         faces: (F, 3) int64 template triangles (needed for ``visibility`` unless ``normals`` is given).
         normals: optional (B, V, 3) unit vertex normals (template frame) for ``visibility``,
             e.g. from a graph without scatter operators; None: from ``faces``.
+        centre: optional (B, 1, 2) projected face centre for ``visibility`` (None: the projected
+            mean of ``vertices``); lets ``vertices`` be a sub-mesh of the face (see
+            :class:`VisibilityRule`).
     Returns:
         (B, 68) int64 vertex ids; rows 17..67 equal ``landmark_ids``.
     """
@@ -105,13 +110,58 @@ def update_landmark_ids(
         direction = direction / direction.norm(dim=-1, keepdim=True).clamp_min(1e-6)
         best = (rel * direction).sum(-1).argmax(-1)
     elif mode == "visibility":
-        best = _visibility_choice(vertices, pose, landmark_ids, candidates, faces, pix, normals)
+        best = _visibility_choice(vertices, pose, landmark_ids, candidates, faces, pix, normals, centre)
     else:
         raise ValueError(f"silhouette mode must be 'label', 'visibility' or 'outline', got {mode!r}")
     ids = landmark_ids.to(vertices.device).expand(B, NUM_LANDMARKS).clone()
     chosen = torch.gather(candidates.to(vertices.device).expand(B, -1, -1), 2, best.clamp_min(0)[..., None])[..., 0]
     ids[:, CONTOUR] = torch.where(best >= 0, chosen, ids[:, CONTOUR])
     return ids
+
+
+class VisibilityRule:
+    """The label-free ``visibility`` update on the few vertices it looks at.
+
+    The rule reads the normals of the 17 fixed contour vertices and of the contour
+    candidates, the candidates' projections and the projected mesh centre. A vertex
+    normal needs only the triangles around its vertex, so the rule runs on the
+    sub-mesh of those vertices and triangles (a few hundred of the mesh's thousands)
+    with the full mesh's centre: the same ids as
+    ``update_landmark_ids(vertices, pose, landmark_ids, candidates, mode="visibility",
+    faces=faces)`` at a fraction of its cost (the per-vertex sums run over the same
+    triangles in the same order).
+
+    Args:
+        landmark_ids: (68,) int64 fixed landmark vertex ids.
+        candidates: (17, K) int64 contour candidate ids.
+        faces: (F, 3) int64 template triangles.
+    """
+
+    def __init__(self, landmark_ids: torch.Tensor, candidates: torch.Tensor, faces: torch.Tensor):
+        lm, cand, f = (torch.as_tensor(t).detach().cpu().long() for t in (landmark_ids, candidates, faces))
+        need = torch.unique(torch.cat([lm, cand.reshape(-1)]))
+        around = f[torch.isin(f, need).any(1)]  # every triangle touching a needed vertex, in mesh order
+        sub = torch.unique(torch.cat([need, around.reshape(-1)]))
+        new = torch.full((int(sub.max()) + 1,), -1, dtype=torch.long)  # full id -> sub-mesh id
+        new[sub] = torch.arange(len(sub))
+        self.sub, self.faces = sub, new[around]
+        self.landmark_ids, self.candidates = new[lm], new[cand]
+        self._on: dict = {}
+
+    def _tensors(self, device: torch.device) -> tuple:
+        key = str(device)
+        if key not in self._on:  # constants moved once per device, not per call
+            self._on[key] = tuple(t.to(device) for t in (self.sub, self.faces, self.landmark_ids, self.candidates))
+        return self._on[key]
+
+    @torch.no_grad()
+    def __call__(self, vertices: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
+        """vertices (B, V, 3) full meshes, pose (B, 6) -> (B, 68) int64 landmark vertex ids of the full mesh."""
+        sub, faces, lm, cand = self._tensors(vertices.device)
+        part = vertices[:, sub]
+        ids = update_landmark_ids(part, pose, lm, cand, None, "visibility", normals=vertex_normals(part, faces),
+                                  centre=project(vertices.mean(1, keepdim=True), pose))
+        return sub[ids]
 
 
 def gather_landmarks(vertices: torch.Tensor, ids: torch.Tensor) -> torch.Tensor:
