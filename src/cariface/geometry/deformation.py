@@ -89,7 +89,8 @@ class DeformationModel(torch.nn.Module):
 
     Args:
         template: the reference mesh (only ``vertices`` and ``faces`` are used).
-        backend: ``"auto"`` (sparse Cholesky on CPU, dense inverse on CUDA),
+        backend: ``"auto"`` (sparse Cholesky on CPU, CHOLMOD there for solves of at most
+            :data:`AUTO_SMALL_BATCH` meshes, dense inverse on CUDA),
             ``"sparse"`` (block sparse Cholesky with dense fronts, see
             :mod:`cariface.geometry.block_cholesky`), ``"cholmod"`` (CHOLMOD
             through cholespy) or ``"dense"`` (a precomputed inverse).
