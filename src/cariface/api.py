@@ -155,7 +155,7 @@ class Predictor:
         out = self.model(x.to(self.device))
         # the model's label-free rule (eval_contour): the same path as validation, test and evaluate
         ids = self.model.eval_landmark_ids(out["vertices"], out["pose"])
-        lm = project(gather_landmarks(out["vertices"], ids), out["pose"])
+        lm = self.model.with_head(project(gather_landmarks(out["vertices"], ids), out["pose"]), out.get("head_landmarks"))
         return {"vertices": out["vertices"], "pose": out["pose"], "ids": ids, "landmarks": lm}
 
     def _predict_crops(self, images: Sequence[np.ndarray], crops: list[np.ndarray], passes: Sequence[int]):

@@ -27,7 +27,7 @@ def face_picture(h: int = 90, w: int = 120, seed: int = 0) -> np.ndarray:
     return img
 
 
-def tiny_checkpoint(path, image_size: int = 32, steps: int = 2, seed: int = 0, n: int = 25):
+def tiny_checkpoint(path, image_size: int = 32, steps: int = 2, seed: int = 0, n: int = 25, **module_kwargs):
     """Train a tiny CariFaceModule (ResNet-18, tiny template) a few steps with Lightning and save it.
 
     The checkpoint goes through the real ``Trainer.save_checkpoint``, so it carries
@@ -38,6 +38,7 @@ def tiny_checkpoint(path, image_size: int = 32, steps: int = 2, seed: int = 0, n
         image_size: crop side S of the toy data and the model.
         steps: optimiser steps.
         n: tiny template grid size.
+        module_kwargs: further CariFaceModule arguments (e.g. ``landmark_head``).
     Returns:
         the path.
     """
@@ -52,7 +53,7 @@ def tiny_checkpoint(path, image_size: int = 32, steps: int = 2, seed: int = 0, n
     tpl = tiny_template(n)
     dm = ToyFaceData(tpl, num_train=4, num_val=2, num_test=2, image_size=image_size, batch_size=2, seed=seed)
     model = CariFaceModule(template="tiny", template_obj=tpl, image_size=image_size, encoder={"arch": "resnet18"},
-                           pca_init=False, decoder_hidden=[32, 16], shape_dim=24, lambda_lan=1e-3)
+                           pca_init=False, decoder_hidden=[32, 16], shape_dim=24, lambda_lan=1e-3, **module_kwargs)
     path = Path(path)
     trainer = L.Trainer(max_steps=steps, accelerator="cpu", logger=False, enable_progress_bar=False,
                         enable_model_summary=False, enable_checkpointing=False, default_root_dir=path.parent,

@@ -32,6 +32,10 @@ ARCHS = {
 
 EFFNET_ARCHS = ("efficientnet_lite0",)
 
+PYRAMID_CHANNELS = {"resnet18": (128, 256), "resnet34": (128, 256), "resnet50": (512, 1024),
+                    "efficientnet_lite0": (40, 112)}
+"""Channels of each arch's last stride-8 and stride-16 feature maps (:meth:`Encoder.pyramid`)."""
+
 
 def _efficientnet(arch: str, weights: str | None) -> nn.Module:
     try:
@@ -82,6 +86,7 @@ class Encoder(nn.Module):
         if int(out_dim) <= 0:
             raise ValueError(f"encoder out_dim must be positive, got {out_dim}")
         self.out_dim = int(out_dim)
+        self.arch = arch
         if arch in EFFNET_ARCHS:
             net = _efficientnet(arch, weights)
             self.feature_dim = net._fc.in_features
@@ -115,3 +120,34 @@ class Encoder(nn.Module):
         if image.dim() != 4 or image.shape[1] != 3:
             raise ValueError(f"encoder expects images (B,3,H,W), got {tuple(image.shape)}")
         return self.net(image)
+
+    @property
+    def pyramid_channels(self) -> tuple[int, int]:
+        """(channels at stride 8, channels at stride 16) of :meth:`pyramid`."""
+        return PYRAMID_CHANNELS[self.arch]
+
+    def pyramid(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The head output and two inner feature maps from one pass.
+
+        image (B, 3, H, W) -> (raw code (B, out_dim), stride-8 map (B, C8, H/8, W/8),
+        stride-16 map (B, C16, H/16, W/16)); the code equals :meth:`forward`'s.
+        """
+        if image.dim() != 4 or image.shape[1] != 3:
+            raise ValueError(f"encoder expects images (B,3,H,W), got {tuple(image.shape)}")
+        n = self.net
+        if self.arch in EFFNET_ARCHS:
+            x = n._swish(n._bn0(n._conv_stem(image)))
+            maps = {}
+            rate = n._global_params.drop_connect_rate
+            for idx, block in enumerate(n._blocks):
+                # the package's extract_features, with the last map of each stride kept
+                x = block(x, drop_connect_rate=rate * float(idx) / len(n._blocks) if rate else rate)
+                maps[image.shape[-1] // x.shape[-1]] = x
+            x = n._swish(n._bn1(n._conv_head(x)))
+            code = n._fc(n._dropout(torch.flatten(n._avg_pooling(x), 1)))
+            return code, maps[8], maps[16]
+        x = n.maxpool(n.relu(n.bn1(n.conv1(image))))
+        f8 = n.layer2(n.layer1(x))
+        f16 = n.layer3(f8)
+        code = n.fc(torch.flatten(n.avgpool(n.layer4(f16)), 1))
+        return code, f8, f16

@@ -51,6 +51,8 @@ class LandmarkGraph(nn.Module):
     def __init__(self, model, dtype: torch.dtype = torch.float64):
         super().__init__()
         self.encoder, self.decoder, self.pose_head = model.encoder, model.decoder, model.pose_head
+        self.head, self.with_head = model.landmark_head, model.with_head
+        self.image_size = int(model.hparams.image_size)
         self.shape_dim = int(model.hparams.shape_dim)
         lm = model.landmark_ids.cpu().numpy()
         cand = model.contour_candidates.cpu().numpy()
@@ -76,7 +78,11 @@ class LandmarkGraph(nn.Module):
         self.dtype_ = dtype
 
     def forward(self, image: torch.Tensor):
-        out = self.encoder(image)
+        if self.head is not None:
+            out, f8, f16 = self.encoder.pyramid(image)
+            head_lm = self.head(f8, f16, self.image_size)
+        else:
+            out, head_lm = self.encoder(image), None
         code, raw_pose = out[:, : self.shape_dim], out[:, self.shape_dim :]
         dr = self.decoder(code).float()
         pose = self.pose_head(raw_pose.float())
@@ -95,7 +101,7 @@ class LandmarkGraph(nn.Module):
                                       normals=n)
         else:
             ids = self.sub_landmarks.expand(B, 68)
-        return project(gather_landmarks(sub, ids), pose), pose, self.sub_to_full[ids]
+        return self.with_head(project(gather_landmarks(sub, ids), pose), head_lm), pose, self.sub_to_full[ids]
 
 
 def _sym(s: torch.Tensor) -> torch.Tensor:

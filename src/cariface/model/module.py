@@ -9,6 +9,8 @@ landmark vertices (silhouette-updated ids) --camera.project--> (B,68,2) crop pix
     (``eval_contour``, :meth:`CariFaceModule.predict_eval_landmarks`), so no
     scored prediction sees its ground truth.
 E = lambda_ver * E_ver + lambda_lan * E_lan   (lambdas set by LambdaSchedule)
+    [+ weight * E_head with the optional 2D landmark head (model.landmark_head), whose
+    soft-argmax landmarks then replace the projected ones it is set to give]
 
 Hyper-parameters are plain Python types only (no objects), so checkpoints
 rebuild the model and load with ``weights_only=True``: the template is named by
@@ -29,15 +31,17 @@ import torch
 
 from cariface.eval.metrics import LANDMARK_KEYS, landmark_errors, vertex_rmse
 from cariface.geometry.camera import initial_pose, project
-from cariface.geometry.landmarks import CONTOUR, NUM_LANDMARKS
+from cariface.geometry.landmarks import CONTOUR, NUM_CONTOUR, NUM_LANDMARKS
 from cariface.model.decoder import ShapeDecoder
 from cariface.model.encoder import Encoder
+from cariface.model.landmark_head import HEAD_POINTS, LandmarkHead, head_loss
 from cariface.model.losses import landmark_loss, vertex_loss
 from cariface.model.pose import PoseHead
 from cariface.model.silhouette import gather_landmarks, update_landmark_ids
 from cariface.utils.imagenet import IMAGENET_MEAN, IMAGENET_STD
 
 EVAL_CONTOUR_MODES = ("visibility", "fixed")
+HEAD_DEFAULTS = {"enabled": False, "weight": 1.0, "points": "inner", "width": 64}
 TIMED_TEST_BATCHES = 6  # test batches whose prediction is timed again for ms / image
 
 
@@ -95,6 +99,10 @@ class CariFaceModule(L.LightningModule):
         solver_backend: passed to DeformationModel.
         box_fill: fraction of the crop covered by the landmark box at pose zero.
         test_keep_images: how many test images (with predictions) to keep for the report grid.
+        landmark_head: the 2D heat-map head (:mod:`cariface.model.landmark_head`, a sim-to-real
+            switch, off by default): ``enabled``, ``weight`` (of its loss, mean distance in crop
+            sides, beside E_ver and E_lan), ``points`` ("inner": it gives points 17-67 and the
+            mesh the contour; "all": all 68), ``width`` (channels).
         template_obj: optional Template used instead of loading ``template`` (not stored).
     """
 
@@ -116,6 +124,7 @@ class CariFaceModule(L.LightningModule):
         solver_backend: str = "auto",
         box_fill: float = 1 / 1.2,
         test_keep_images: int = 16,
+        landmark_head: dict | None = None,
         template_obj: Any = None,
     ):
         super().__init__()
@@ -123,6 +132,12 @@ class CariFaceModule(L.LightningModule):
         optimizer = _plain(optimizer) or {"_target_": "torch.optim.Adam", "_partial_": True, "lr": 1e-4}
         if eval_contour not in EVAL_CONTOUR_MODES:
             raise ValueError(f"model.eval_contour must be one of {EVAL_CONTOUR_MODES}, got {eval_contour!r}")
+        head = {**HEAD_DEFAULTS, **(_plain(landmark_head) or {})}
+        if set(head) - set(HEAD_DEFAULTS):
+            raise ValueError(f"unknown model.landmark_head settings {sorted(set(head) - set(HEAD_DEFAULTS))}; "
+                             f"known: {sorted(HEAD_DEFAULTS)}")
+        if head["points"] not in HEAD_POINTS:
+            raise ValueError(f"model.landmark_head.points must be one of {HEAD_POINTS}, got {head['points']!r}")
         if loss_reduction not in ("sum", "mean"):
             raise ValueError(f"model.loss_reduction must be 'sum' or 'mean', got {loss_reduction!r}")
         self.save_hyperparameters(
@@ -143,6 +158,8 @@ class CariFaceModule(L.LightningModule):
                 "solver_backend": str(solver_backend),
                 "box_fill": float(box_fill),
                 "test_keep_images": int(test_keep_images),
+                "landmark_head": {"enabled": bool(head["enabled"]), "weight": float(head["weight"]),
+                                  "points": str(head["points"]), "width": int(head["width"])},
             }
         )
         from cariface.assets.templates import load_template
@@ -167,6 +184,9 @@ class CariFaceModule(L.LightningModule):
         with torch.no_grad():  # pose part of the head at zero: training starts frontal and centred
             self.encoder.head.weight[shape_dim:].zero_()
             self.encoder.head.bias[shape_dim:].zero_()
+        self.landmark_head = None
+        if head["enabled"]:
+            self.landmark_head = LandmarkHead(*self.encoder.pyramid_channels, NUM_LANDMARKS, int(head["width"]))
         self.register_buffer("landmark_ids", torch.as_tensor(np.asarray(tpl.landmarks), dtype=torch.long), persistent=False)
         cand = tpl.contour_candidates
         if cand is None:
@@ -223,15 +243,23 @@ class CariFaceModule(L.LightningModule):
             self.init_decoder_from_training_pca(self.trainer.datamodule)
 
     def forward(self, image: torch.Tensor) -> dict[str, torch.Tensor]:
-        """image (B,3,H,W) normalised -> dict(dr (B,V,9), vertices (B,V,3) template units, pose (B,6))."""
-        out = self.encoder(image)
+        """image (B,3,H,W) normalised -> dict(dr (B,V,9), vertices (B,V,3) template units, pose (B,6)
+        [, head_landmarks (B,68,2) crop px when the landmark head is enabled])."""
+        if self.landmark_head is not None:
+            out, f8, f16 = self.encoder.pyramid(image)
+            head_lm = self.landmark_head(f8, f16, int(self.hparams.image_size))
+        else:
+            out, head_lm = self.encoder(image), None
         code, raw_pose = out[:, : self.hparams.shape_dim], out[:, self.hparams.shape_dim :]
         dr = self.decoder(code)
         # the sparse solve runs in full float32 whatever the trainer's precision
         with torch.autocast(device_type=image.device.type, enabled=False):
             vertices = self.deformation.decode(dr.float())
             pose = self.pose_head(raw_pose.float())
-        return {"dr": dr, "vertices": vertices, "pose": pose}
+        res = {"dr": dr, "vertices": vertices, "pose": pose}
+        if head_lm is not None:
+            res["head_landmarks"] = head_lm
+        return res
 
     def landmark_ids_for(self, vertices, pose, target=None, silhouette: bool | None = None, mode: str = "label"):
         """(B,68) landmark vertex ids, silhouette-updated when enabled (see cariface.model.silhouette)."""
@@ -261,7 +289,7 @@ class CariFaceModule(L.LightningModule):
         sync()
         start = time.perf_counter()
         out = self(image)
-        self.predict_eval_landmarks(out["vertices"], out["pose"])
+        self.predict_eval_landmarks(out["vertices"], out["pose"], out.get("head_landmarks"))
         sync()
         return 1000.0 * (time.perf_counter() - start) / max(1, image.shape[0])
 
@@ -274,14 +302,26 @@ class CariFaceModule(L.LightningModule):
         """(B,68) landmark vertex ids of :meth:`predict_eval_landmarks` (label-free)."""
         return self.landmark_ids_for(vertices, pose, None, silhouette=self.eval_uses_silhouette, mode="visibility")
 
-    def predict_eval_landmarks(self, vertices, pose):
+    def predict_eval_landmarks(self, vertices, pose, head_landmarks=None):
         """Label-free landmarks (B,68,2) crop pixels: the one path of validation, test, evaluate and Predictor.
 
         The contour vertices follow ``eval_contour`` ("visibility": the label-free
         silhouette rule when the model uses the silhouette update; "fixed": the
-        template ids), never the ground truth.
+        template ids), never the ground truth. ``head_landmarks`` (B,68,2), the
+        forward pass's ``head_landmarks`` when the landmark head is enabled, replace
+        the projected points its ``points`` setting names (:meth:`with_head`).
         """
-        return project(gather_landmarks(vertices, self.eval_landmark_ids(vertices, pose)), pose)
+        return self.with_head(project(gather_landmarks(vertices, self.eval_landmark_ids(vertices, pose)), pose),
+                              head_landmarks)
+
+    def with_head(self, landmarks, head_landmarks):
+        """(B,68,2) projected landmarks with the head's points put in (unchanged without a head)."""
+        if head_landmarks is None or self.landmark_head is None:
+            return landmarks
+        if self.hparams.landmark_head["points"] == "all":
+            return head_landmarks.to(landmarks.dtype)
+        # inner points from the head, contour (0-16) from the mesh's silhouette rule
+        return torch.cat([landmarks[:, :NUM_CONTOUR], head_landmarks[:, NUM_CONTOUR:].to(landmarks.dtype)], 1)
 
     # -------------------------------------------------------------- training
     def on_train_start(self) -> None:
@@ -301,12 +341,22 @@ class CariFaceModule(L.LightningModule):
             l_ver = out["vertices"].sum() * 0.0
         return l_ver, l_lan
 
+    def _head_loss(self, batch, out):
+        """The landmark head's loss against every labelled point (0 without a head)."""
+        if "head_landmarks" not in out:
+            return None
+        return head_loss(out["head_landmarks"], batch["landmarks"].float(), int(self.hparams.image_size))
+
     def training_step(self, batch, batch_idx):
         out = self(batch["image"])
         lm2d = self.predict_landmarks(out["vertices"], out["pose"], batch["landmarks"])
         l_ver, l_lan = self._losses(batch, out, lm2d)
         loss = self.lambda_ver * l_ver + self.lambda_lan * l_lan
         B = batch["image"].shape[0]
+        l_head = self._head_loss(batch, out)
+        if l_head is not None:
+            loss = loss + float(self.hparams.landmark_head["weight"]) * l_head
+            self.log("train/loss_head", l_head, batch_size=B)
         self.log("train/loss", loss, batch_size=B, prog_bar=True)
         self.log("train/loss_ver", l_ver, batch_size=B)
         self.log("train/loss_lan", l_lan, batch_size=B)
@@ -316,7 +366,7 @@ class CariFaceModule(L.LightningModule):
         out = self(batch["image"])
         gt = batch["landmarks"].float()
         # the ground truth only scores the prediction; it never chooses a vertex
-        lm2d = self.predict_eval_landmarks(out["vertices"], out["pose"])
+        lm2d = self.predict_eval_landmarks(out["vertices"], out["pose"], out.get("head_landmarks"))
         l_ver, l_lan = self._losses(batch, out, lm2d)
         B = gt.shape[0]
         gt_np = gt.cpu().double().numpy()

@@ -1,0 +1,117 @@
+"""The 2D landmark head: soft-argmax geometry, the encoder's feature pyramid, the module switch."""
+
+import lightning as L
+import pytest
+import torch
+
+from cariface.model.encoder import Encoder
+from cariface.model.landmark_head import LandmarkHead, head_loss, soft_argmax
+from cariface.model.module import CariFaceModule
+from cariface.utils.testing import ToyFaceData, tiny_template
+
+
+def test_soft_argmax_peak_and_uniform():
+    S, g = 64, 8  # cells of 8 px
+    logits = torch.full((1, 2, g, g), -1e4)
+    logits[0, 0, 2, 5] = 0.0  # row 2, column 5: centre (5.5 * 8 - 0.5, 2.5 * 8 - 0.5)
+    logits[0, 1] = 0.0  # uniform: the crop's centre
+    out = soft_argmax(logits, S)
+    torch.testing.assert_close(out[0, 0], torch.tensor([43.5, 19.5]))
+    torch.testing.assert_close(out[0, 1], torch.tensor([(S - 1) / 2, (S - 1) / 2]))
+
+
+def test_soft_argmax_moves_with_the_map():
+    g = torch.Generator().manual_seed(0)
+    base = torch.randn(1, 3, 12, 12, generator=g) * 3
+    base[..., -2:] = -1e4  # room to shift right by two cells with nothing falling off
+    shifted = torch.roll(base, shifts=2, dims=-1)
+    d = soft_argmax(shifted, 96) - soft_argmax(base, 96)
+    torch.testing.assert_close(d[..., 0], torch.full((1, 3), 16.0), atol=1e-4, rtol=0)  # 2 cells of 8 px
+    torch.testing.assert_close(d[..., 1], torch.zeros(1, 3), atol=1e-4, rtol=0)
+
+
+@pytest.mark.parametrize("arch", ["resnet18", "efficientnet_lite0"])
+def test_pyramid_code_equals_forward(arch):
+    if arch.startswith("efficientnet"):
+        pytest.importorskip("efficientnet_lite_pytorch")
+    enc = Encoder(arch, 30).eval()
+    x = torch.randn(2, 3, 64, 64)
+    code, f8, f16 = enc.pyramid(x)
+    torch.testing.assert_close(code, enc(x))
+    c8, c16 = enc.pyramid_channels
+    assert f8.shape == (2, c8, 8, 8) and f16.shape == (2, c16, 4, 4)
+
+
+def _model(lr=1e-4, **head):
+    return CariFaceModule(template="tiny", template_obj=tiny_template(), image_size=32, encoder={"arch": "resnet18"},
+                          pca_init=False, decoder_hidden=[32, 16], shape_dim=24, lambda_lan=1e-3,
+                          optimizer={"_target_": "torch.optim.Adam", "_partial_": True, "lr": lr},
+                          landmark_head={"enabled": True, "width": 8, **head})
+
+
+@pytest.mark.parametrize("points", ["inner", "all"])
+def test_head_points_replace_the_projected_ones(points):
+    torch.manual_seed(0)
+    m = _model(points=points).eval()
+    with torch.no_grad():
+        out = m(torch.randn(2, 3, 32, 32))
+        lm = m.predict_eval_landmarks(out["vertices"], out["pose"], out["head_landmarks"])
+        mesh = m.predict_eval_landmarks(out["vertices"], out["pose"])  # no head points given: the mesh's
+    head = out["head_landmarks"]
+    torch.testing.assert_close(lm[:, 17:], head[:, 17:])
+    if points == "inner":
+        torch.testing.assert_close(lm[:, :17], mesh[:, :17])
+    else:
+        torch.testing.assert_close(lm[:, :17], head[:, :17])
+    assert not torch.allclose(mesh[:, 17:], head[:, 17:])
+
+
+def test_head_off_by_default_and_bad_settings():
+    m = CariFaceModule(template="tiny", template_obj=tiny_template(), image_size=32, encoder={"arch": "resnet18"},
+                       pca_init=False, decoder_hidden=[32, 16], shape_dim=24)
+    assert m.landmark_head is None and "head_landmarks" not in m.eval()(torch.randn(1, 3, 32, 32))
+    with pytest.raises(ValueError, match="landmark_head.points"):
+        _model(points="contour")
+    with pytest.raises(ValueError, match="unknown model.landmark_head"):
+        _model(sigma=2)
+
+
+def test_head_learns_the_labels_with_lightning(tmp_path):
+    """A few Lightning steps on one toy batch bring the head's points much closer to the labels."""
+    L.seed_everything(0)
+    dm = ToyFaceData(tiny_template(), num_train=4, num_val=2, num_test=2, image_size=32, batch_size=4)
+    dm.setup()
+    m = _model(lr=2e-3, weight=10.0)
+    batch = next(iter(dm.train_dataloader()))
+
+    def err():
+        m.eval()
+        with torch.no_grad():
+            return float(head_loss(m(batch["image"])["head_landmarks"], batch["landmarks"].float(), 32))
+
+    before = err()
+    trainer = L.Trainer(max_steps=100, accelerator="cpu", logger=False, enable_progress_bar=False,
+                        enable_model_summary=False, enable_checkpointing=False, default_root_dir=tmp_path,
+                        limit_val_batches=0)
+    trainer.fit(m, datamodule=dm)  # one batch of 4 per epoch
+    assert err() < 0.5 * before
+
+
+def test_head_checkpoint_round_trip(tmp_path):
+    from cariface.model.checkpoint import load_module
+    from tests.api.conftest import tiny_checkpoint
+
+    path = tiny_checkpoint(tmp_path / "h.ckpt", steps=1, landmark_head={"enabled": True, "points": "all", "width": 8})
+    m = load_module(path).eval()
+    assert m.landmark_head is not None and m.hparams.landmark_head["points"] == "all"
+    x = torch.randn(1, 3, 32, 32)
+    with torch.no_grad():
+        out = m(x)
+        lm = m.predict_eval_landmarks(out["vertices"], out["pose"], out["head_landmarks"])
+    torch.testing.assert_close(lm, out["head_landmarks"])
+
+
+def test_landmark_head_module_shapes():
+    h = LandmarkHead(16, 32, 68, 8)
+    out = h(torch.randn(2, 16, 8, 8), torch.randn(2, 32, 4, 4), 64)
+    assert out.shape == (2, 68, 2) and bool(((out >= -0.5) & (out <= 63.5)).all())
