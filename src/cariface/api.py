@@ -149,14 +149,9 @@ class Predictor:
     @torch.no_grad()
     def run_network(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         """Crops (B, 3, S, S) normalised -> dict(vertices (B, V, 3), pose (B, 6), ids (B, 68), landmarks (B, 68, 2) crop px)."""
-        from cariface.geometry.camera import project
-        from cariface.model.silhouette import gather_landmarks
-
-        out = self.model(x.to(self.device))
-        # the model's label-free rule (eval_contour): the same path as validation, test and evaluate
-        ids = self.model.eval_landmark_ids(out["vertices"], out["pose"])
-        lm = self.model.with_head(project(gather_landmarks(out["vertices"], ids), out["pose"]), out.get("head_landmarks"))
-        return {"vertices": out["vertices"], "pose": out["pose"], "ids": ids, "landmarks": lm}
+        # the model's label-free rule (eval_contour, head, flip): the same path as validation, test and evaluate
+        out, lm = self.model.eval_landmarks(x.to(self.device))
+        return {"vertices": out["vertices"], "pose": out["pose"], "ids": out["landmark_ids"], "landmarks": lm}
 
     def _predict_crops(self, images: Sequence[np.ndarray], crops: list[np.ndarray], passes: Sequence[int]):
         """Run the first pass and the refinement passes for many images at once; returns (crops, network outputs)."""

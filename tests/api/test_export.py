@@ -25,18 +25,18 @@ def test_vertex_rows_reproduce_the_solve():
         dm.vertex_rows([dm.num_vertices])
 
 
-@pytest.mark.parametrize("head", [False, True], ids=["paper", "landmark_head"])
+@pytest.mark.parametrize("head", [False, True], ids=["paper", "landmark_head_and_flip"])
 def test_onnx_landmarks_match_torch(tiny_ckpt, tmp_path, head):
     pytest.importorskip("onnxruntime")
     from cariface import Predictor
     from cariface.export import OnnxLandmarks, export_onnx
     from tests.conftest import shared_dir
 
-    if head:  # the heat-map head's points go through the graph too
+    if head:  # the heat-map head's points and the test-time flip go through the graph too
         from .conftest import IMAGE_SIZE, tiny_checkpoint
 
         tiny_ckpt = tiny_checkpoint(tmp_path / "head.ckpt", image_size=IMAGE_SIZE, steps=1,
-                                    landmark_head={"enabled": True, "points": "inner", "width": 8})
+                                    landmark_head={"enabled": True, "points": "inner", "width": 8}, eval_flip=True)
     path = export_onnx(tiny_ckpt, tmp_path / "m.onnx")
     ort = OnnxLandmarks(path)
     pred = Predictor.from_checkpoint(tiny_ckpt)

@@ -1,4 +1,4 @@
-"""The 2D landmark head: soft-argmax geometry, the encoder's feature pyramid, the module switch."""
+"""The 2D landmark head (soft-argmax geometry, the encoder's feature pyramid, the module switch) and the test-time flip."""
 
 import lightning as L
 import pytest
@@ -115,3 +115,21 @@ def test_landmark_head_module_shapes():
     h = LandmarkHead(16, 32, 68, 8)
     out = h(torch.randn(2, 16, 8, 8), torch.randn(2, 32, 4, 4), 64)
     assert out.shape == (2, 68, 2) and bool(((out >= -0.5) & (out <= 63.5)).all())
+
+
+@pytest.mark.parametrize("head", [False, True])
+def test_flip_averaged_landmarks_are_mirror_symmetric(head):
+    """With eval_flip, mirroring the crop mirrors the landmarks exactly (x -> S-1-x, left/right re-ordered)."""
+    from cariface.geometry.landmarks import flip_landmarks
+
+    torch.manual_seed(0)
+    kw = {"landmark_head": {"enabled": True, "width": 8}} if head else {}
+    m = CariFaceModule(template="tiny", template_obj=tiny_template(), image_size=32, encoder={"arch": "resnet18"},
+                       pca_init=False, decoder_hidden=[32, 16], shape_dim=24, eval_flip=True, **kw).eval()
+    x = torch.randn(2, 3, 32, 32)
+    with torch.no_grad():
+        _, lm = m.eval_landmarks(x)
+        _, lm_flipped = m.eval_landmarks(torch.flip(x, dims=[-1]))
+        plain = m._plain_eval_landmarks(x)
+    torch.testing.assert_close(lm_flipped, torch.as_tensor(flip_landmarks(lm.numpy(), 32)), atol=1e-4, rtol=0)
+    assert not torch.allclose(lm, plain, atol=1e-3)  # the flip changed the answer (an untrained net is not symmetric)

@@ -100,9 +100,8 @@ def predict_real(model, real: RealSet, batch_size: int = 16) -> np.ndarray:
     out = []
     for i in range(0, len(real.names), batch_size):
         x = real.images[i:i + batch_size].to(device)
-        res = model(x)
         # the label-free path of validation and Predictor
-        out.append(model.predict_eval_landmarks(res["vertices"], res["pose"], res.get("head_landmarks")).double().cpu().numpy())
+        out.append(model.eval_landmarks(x)[1].double().cpu().numpy())
     pred = np.concatenate(out) if out else np.zeros((0, 68, 2))
     return uncrop_landmarks(pred, real.crops)
 
@@ -116,11 +115,13 @@ def real_figures(pred: np.ndarray, gt: np.ndarray, prefix: str = "real/") -> dic
 
 
 def score_checkpoint(ckpt: str | Path, folder: str | Path, scales=(1.0, 1.2, 1.4), device: str = "cpu",
-                     max_images: int | None = None, head_points: str | None = None) -> dict[str, Any]:
+                     max_images: int | None = None, head_points: str | None = None,
+                     flip: bool | None = None) -> dict[str, Any]:
     """Score a checkpoint on a real folder at several crop scales (the Predictor's path).
 
     ``head_points`` ("inner" | "all") overrides which points a model with the landmark
-    head takes from it (``model.landmark_head.points``); None keeps the checkpoint's.
+    head takes from it (``model.landmark_head.points``); ``flip`` overrides the test-time
+    flip (``model.eval_flip``). None keeps the checkpoint's setting.
 
     Returns:
         {"scales": {scale: {figures}}, "pred": {scale: (N,68,2)}, "gt": (N,68,2), "names": [...],
@@ -135,6 +136,8 @@ def score_checkpoint(ckpt: str | Path, folder: str | Path, scales=(1.0, 1.2, 1.4
         if getattr(model, "landmark_head", None) is None or head_points not in HEAD_POINTS:
             raise ValueError(f"head_points={head_points!r} needs a checkpoint with the landmark head and one of {HEAD_POINTS}")
         model.hparams.landmark_head["points"] = head_points
+    if flip is not None:
+        model.hparams.eval_flip = bool(flip)
     res: dict[str, Any] = {"scales": {}, "pred": {}}
     for s in scales:
         real = load_real_set(folder, int(model.hparams.image_size), float(s), max_images)
@@ -216,10 +219,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-images", type=int, default=None)
     ap.add_argument("--head-points", choices=["inner", "all"], default=None,
                     help="points taken from the landmark head (default: the checkpoint's setting)")
+    ap.add_argument("--flip", choices=["on", "off"], default=None,
+                    help="test-time flip (model.eval_flip; default: the checkpoint's setting)")
     args = ap.parse_args(argv)
     if not Path(args.folder).is_dir():
         raise SystemExit(f"real folder not found: {args.folder}")
-    res = score_checkpoint(args.ckpt, args.folder, args.scales, max_images=args.max_images, head_points=args.head_points)
+    res = score_checkpoint(args.ckpt, args.folder, args.scales, max_images=args.max_images, head_points=args.head_points,
+                           flip=None if args.flip is None else args.flip == "on")
     n = len(res["names"])
     print(f"{args.ckpt}: {n} real images scored, 0 skipped ({args.folder})")
     print(format_table(res))

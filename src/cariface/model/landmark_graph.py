@@ -52,6 +52,8 @@ class LandmarkGraph(nn.Module):
         super().__init__()
         self.encoder, self.decoder, self.pose_head = model.encoder, model.decoder, model.pose_head
         self.head, self.with_head = model.landmark_head, model.with_head
+        self.flip = bool(model.hparams.get("eval_flip", False))
+        self.mirror = model.mirror_landmarks
         self.image_size = int(model.hparams.image_size)
         self.shape_dim = int(model.hparams.shape_dim)
         lm = model.landmark_ids.cpu().numpy()
@@ -78,6 +80,12 @@ class LandmarkGraph(nn.Module):
         self.dtype_ = dtype
 
     def forward(self, image: torch.Tensor):
+        lm, pose, ids = self._landmarks(image)
+        if self.flip:  # the model's test-time flip (eval_flip): mean with the mirrored crop's landmarks
+            lm = 0.5 * (lm + self.mirror(self._landmarks(torch.flip(image, dims=[-1]))[0], image.shape[-1]))
+        return lm, pose, ids
+
+    def _landmarks(self, image: torch.Tensor):
         if self.head is not None:
             out, f8, f16 = self.encoder.pyramid(image)
             head_lm = self.head(f8, f16, self.image_size)

@@ -31,7 +31,7 @@ import torch
 
 from cariface.eval.metrics import LANDMARK_KEYS, landmark_errors, vertex_rmse
 from cariface.geometry.camera import initial_pose, project
-from cariface.geometry.landmarks import CONTOUR, NUM_CONTOUR, NUM_LANDMARKS
+from cariface.geometry.landmarks import CONTOUR, IBUG68_FLIP, NUM_CONTOUR, NUM_LANDMARKS
 from cariface.model.decoder import ShapeDecoder
 from cariface.model.encoder import Encoder
 from cariface.model.landmark_head import HEAD_POINTS, LandmarkHead, head_loss
@@ -99,6 +99,8 @@ class CariFaceModule(L.LightningModule):
         solver_backend: passed to DeformationModel.
         box_fill: fraction of the crop covered by the landmark box at pose zero.
         test_keep_images: how many test images (with predictions) to keep for the report grid.
+        eval_flip: label-free landmarks are the mean of the crop's and its mirror image's
+            (test-time flip, :meth:`eval_landmarks`; an inference setting, off for the paper).
         landmark_head: the 2D heat-map head (:mod:`cariface.model.landmark_head`, a sim-to-real
             switch, off by default): ``enabled``, ``weight`` (of its loss, mean distance in crop
             sides, beside E_ver and E_lan), ``points`` ("inner": it gives points 17-67 and the
@@ -125,6 +127,7 @@ class CariFaceModule(L.LightningModule):
         box_fill: float = 1 / 1.2,
         test_keep_images: int = 16,
         landmark_head: dict | None = None,
+        eval_flip: bool = False,
         template_obj: Any = None,
     ):
         super().__init__()
@@ -158,6 +161,7 @@ class CariFaceModule(L.LightningModule):
                 "solver_backend": str(solver_backend),
                 "box_fill": float(box_fill),
                 "test_keep_images": int(test_keep_images),
+                "eval_flip": bool(eval_flip),
                 "landmark_head": {"enabled": bool(head["enabled"]), "weight": float(head["weight"]),
                                   "points": str(head["points"]), "width": int(head["width"])},
             }
@@ -187,6 +191,7 @@ class CariFaceModule(L.LightningModule):
         self.landmark_head = None
         if head["enabled"]:
             self.landmark_head = LandmarkHead(*self.encoder.pyramid_channels, NUM_LANDMARKS, int(head["width"]))
+        self.register_buffer("flip_index", torch.as_tensor(IBUG68_FLIP, dtype=torch.long), persistent=False)
         self.register_buffer("landmark_ids", torch.as_tensor(np.asarray(tpl.landmarks), dtype=torch.long), persistent=False)
         cand = tpl.contour_candidates
         if cand is None:
@@ -288,8 +293,7 @@ class CariFaceModule(L.LightningModule):
         sync = torch.cuda.synchronize if image.device.type == "cuda" else (lambda: None)
         sync()
         start = time.perf_counter()
-        out = self(image)
-        self.predict_eval_landmarks(out["vertices"], out["pose"], out.get("head_landmarks"))
+        self.eval_landmarks(image)
         sync()
         return 1000.0 * (time.perf_counter() - start) / max(1, image.shape[0])
 
@@ -313,6 +317,31 @@ class CariFaceModule(L.LightningModule):
         """
         return self.with_head(project(gather_landmarks(vertices, self.eval_landmark_ids(vertices, pose)), pose),
                               head_landmarks)
+
+    def eval_landmarks(self, image: torch.Tensor) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+        """Forward pass and label-free landmarks of crops ``image`` (B,3,S,S): (forward's dict, (B,68,2) crop px).
+
+        The dict gains ``landmark_ids`` (B,68), the vertex ids the projected points come from.
+
+        With ``eval_flip`` the landmarks are the mean of this crop's and those of its
+        mirror image (flipped back and re-ordered); the mesh and pose stay this crop's.
+        """
+        out = self(image)
+        ids = self.eval_landmark_ids(out["vertices"], out["pose"])
+        out["landmark_ids"] = ids  # (B,68), for callers that place the mesh (the Predictor)
+        lm = self.with_head(project(gather_landmarks(out["vertices"], ids), out["pose"]), out.get("head_landmarks"))
+        if self.hparams.get("eval_flip", False):
+            lm = 0.5 * (lm + self.mirror_landmarks(self._plain_eval_landmarks(torch.flip(image, dims=[-1])), image.shape[-1]))
+        return out, lm
+
+    def _plain_eval_landmarks(self, image: torch.Tensor) -> torch.Tensor:
+        o = self(image)
+        return self.predict_eval_landmarks(o["vertices"], o["pose"], o.get("head_landmarks"))
+
+    def mirror_landmarks(self, landmarks: torch.Tensor, width: int) -> torch.Tensor:
+        """(B,68,2) landmarks of a mirrored crop of ``width`` px -> those of the crop (x -> width - 1 - x, re-ordered)."""
+        lm = landmarks[:, self.flip_index]
+        return torch.stack([(width - 1) - lm[..., 0], lm[..., 1]], -1)
 
     def with_head(self, landmarks, head_landmarks):
         """(B,68,2) projected landmarks with the head's points put in (unchanged without a head)."""
@@ -363,10 +392,9 @@ class CariFaceModule(L.LightningModule):
         return loss
 
     def _eval_step(self, batch, stage: str):
-        out = self(batch["image"])
         gt = batch["landmarks"].float()
         # the ground truth only scores the prediction; it never chooses a vertex
-        lm2d = self.predict_eval_landmarks(out["vertices"], out["pose"], out.get("head_landmarks"))
+        out, lm2d = self.eval_landmarks(batch["image"])
         l_ver, l_lan = self._losses(batch, out, lm2d)
         B = gt.shape[0]
         gt_np = gt.cpu().double().numpy()
