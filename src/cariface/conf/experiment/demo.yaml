@@ -30,6 +30,10 @@ model:
   encoder:                 # ImageNet-pretrained EfficientNet-Lite0 (weights fetched and verified on first use;
     arch: efficientnet_lite0   # cariface.assets.backbone); it transferred better than ResNet-18 from scratch
     weights: imagenet      # (docs/sim2real.md)
+  landmark_head:           # soft-argmax heat maps for the inner points (cariface.model.landmark_head): on the
+    enabled: true          # dev set 23.2 -> 19.5 % at crop 1.2 at the demo budget (docs/sim2real.md)
+    weight: 1000.0         # its loss (crop sides) brought level with E_ver (about 80 at the start)
+  eval_flip: true          # test-time flip: a further 1.1 points on the dev set
   pca:
     max_meshes: 500
   optimizer:
