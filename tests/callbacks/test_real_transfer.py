@@ -86,3 +86,22 @@ def test_real_scores_match_predictor_and_a_missing_folder_is_off(tmp_path):
         one = pr.predict(folder / name, box=landmark_box(real.gt[i]))
         np.testing.assert_allclose(pred[i], one.landmarks, atol=1e-3)
     assert not RealTransfer(folder=str(tmp_path / "nowhere")).active
+
+
+def test_transfer_scoring_overrides_head_points_and_flip(tmp_path):
+    """eval.transfer's --head-points / --flip change the scored predictions of one checkpoint; a plain one refuses --head-points."""
+    from cariface.eval.transfer import score_checkpoint
+    from tests.api.conftest import tiny_checkpoint
+
+    folder = _real_folder(tmp_path / "real", 2)
+    head = tiny_checkpoint(tmp_path / "head.ckpt", steps=1, landmark_head={"enabled": True, "width": 8})
+    kw = dict(scales=(1.2,))
+    base = score_checkpoint(head, folder, **kw)["pred"][1.2]
+    every = score_checkpoint(head, folder, head_points="all", **kw)["pred"][1.2]
+    flipped = score_checkpoint(head, folder, flip=True, **kw)["pred"][1.2]
+    np.testing.assert_allclose(every[:, 17:], base[:, 17:])  # the inner points come from the head either way
+    assert np.abs(every[:, :17] - base[:, :17]).max() > 1e-3  # the contour now too
+    assert np.abs(flipped - base).max() > 1e-3
+    plain = tiny_checkpoint(tmp_path / "plain.ckpt", steps=1)
+    with pytest.raises(ValueError, match="landmark head"):
+        score_checkpoint(plain, folder, head_points="all", **kw)
