@@ -105,3 +105,13 @@ def test_transfer_scoring_overrides_head_points_and_flip(tmp_path):
     plain = tiny_checkpoint(tmp_path / "plain.ckpt", steps=1)
     with pytest.raises(ValueError, match="landmark head"):
         score_checkpoint(plain, folder, head_points="all", **kw)
+
+
+def test_box_ratio_by_hand():
+    from cariface.eval.transfer import box_ratio
+
+    gt = np.zeros((3, 68, 2))
+    gt[:, :, 0] = np.linspace(0, 10, 68)  # 10 px wide, 5 px tall: the larger side is 10
+    gt[:, :, 1] = np.linspace(0, 5, 68)
+    pred = gt * np.array([1.5, 0.9, 1.1])[:, None, None]  # sides 15, 9, 11
+    assert box_ratio(pred, gt) == pytest.approx(1.1)

@@ -106,11 +106,25 @@ def predict_real(model, real: RealSet, batch_size: int = 16) -> np.ndarray:
     return uncrop_landmarks(pred, real.crops)
 
 
+def box_ratio(pred: np.ndarray, gt: np.ndarray) -> float:
+    """Median over images of (larger side of the predicted landmark box) / (that of the true one).
+
+    (N, 68, 2) each. 1 when the predicted face has the true size; a model that does not
+    read the face's scale follows the crop instead (about ``crop_scale / 1.2`` for one
+    trained on 1.2 x boxes).
+    """
+    def side(p):
+        return (p.max(1) - p.min(1)).max(-1)
+
+    return float(np.median(side(pred) / np.maximum(side(gt), 1e-9)))
+
+
 def real_figures(pred: np.ndarray, gt: np.ndarray, prefix: str = "real/") -> dict[str, float]:
-    """Flat figures of a real set: NME means, AUC / failure rates, per-region errors and biases."""
+    """Flat figures of a real set: NME means, AUC / failure rates, per-region errors and biases, box ratio."""
     errs = landmark_errors(pred, gt)
     out = summarize(errs, prefix)
     out.update(region_summary(pred, gt, prefix))
+    out[f"{prefix}box_ratio"] = box_ratio(pred, gt)
     return out
 
 
@@ -200,12 +214,12 @@ def format_table(res: dict[str, Any]) -> str:
     """Markdown table: one row per crop scale, NME and per-region errors in percent."""
     from cariface.eval.regions import REGIONS
 
-    head = "| crop scale | NME iod | " + " | ".join(REGIONS) + " | FR@0.1 | bias share |"
-    lines = [head, "|" + " ---: |" * (len(REGIONS) + 4)]
+    head = "| crop scale | NME iod | " + " | ".join(REGIONS) + " | FR@0.1 | bias share | box ratio |"
+    lines = [head, "|" + " ---: |" * (len(REGIONS) + 5)]
     for s, f in res["scales"].items():
         regions = " | ".join(f"{100 * f[f'nme_{k}']:.1f}" for k in REGIONS)
         lines.append(f"| {s:g} | {100 * f['nme_iod']:.1f} | {regions} | {100 * f['fr_nme_iod@0.1']:.0f} % "
-                     f"| {f['bias_share']:.2f} |")
+                     f"| {f['bias_share']:.2f} | {f.get('box_ratio', float('nan')):.2f} |")
     return "\n".join(lines)
 
 
