@@ -1,7 +1,7 @@
 # @package _global_
 # The README's main job on a 2-core CPU machine in about 15 minutes, from nothing:
 # generates 2,000 synthetic caricatures at 128 px (synth-3 default mix), trains an EfficientNet-Lite0 (ImageNet) version of the
-# network for 400 steps (batch 16), tests the checkpoint best on validation (the
+# network with the 2D landmark head for 400 steps (batch 16), tests the checkpoint best on validation (the
 # paper tests its last one; docs/training.md) and prints the test figures beside
 # the mean-shape baseline.  python -m cariface.train +experiment=demo
 # Choices (and the paper's values) in docs/training.md.

@@ -1,9 +1,10 @@
 # @package _global_
-# Best synthetic-only recipe for real caricatures within about 2 hours on a 2-core CPU
-# machine (data generation included): the synth-3 world, 6,000 samples at 128 px, an
-# ImageNet-pretrained EfficientNet-Lite0 version of the paper's network, 3,000 steps of 16, crops whose scale and
-# centre vary, art-filter re-drawings; the real dev set is logged as real/* at every
-# validation (callbacks.real_transfer). docs/sim2real.md.
+# Best synthetic-only recipe for real caricatures on a 2-core CPU machine (47 minutes
+# measured, data generation included; budget 2 hours): the synth-3 world, 6,000 samples at
+# 128 px, an ImageNet-pretrained EfficientNet-Lite0 version of the paper's network with the
+# 2D landmark head and the test-time flip, 3,000 steps of 16, crops whose scale and centre
+# vary, art-filter re-drawings; the real dev set is logged as real/* at every validation
+# (callbacks.real_transfer). docs/sim2real.md.
 #   python -m cariface.train +experiment=transfer
 defaults:
   - override /data: synthetic
@@ -31,6 +32,8 @@ model:
   landmark_head:           # soft-argmax heat maps for the inner points (cariface.model.landmark_head): on the
     enabled: true          # dev set 23.2 -> 19.5 % at crop 1.2 at the demo budget (docs/sim2real.md)
     weight: 1000.0         # its loss (crop sides) brought level with E_ver (about 80 at the start)
+    points: all            # after 3,000 steps the head's contour beats the mesh's rule on the dev set
+                           # (13.1 against 13.8 % at crop 1.2; at the demo's 400 steps it is the other way round)
   eval_flip: true          # test-time flip: a further 1.1 points on the dev set
   pca:
     max_meshes: 1000
