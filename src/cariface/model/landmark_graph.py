@@ -11,7 +11,9 @@ T -> centred vertices are one constant dense matrix
 
 is made of matrix products and element-wise operators only. The contour rule
 is the model's label-free one (``eval_contour``, as in the Predictor), run on
-the sub-mesh with re-numbered ids.
+the sub-mesh with re-numbered ids. With the model's landmark head its points
+replace the projected ones (``CariFaceModule.with_head``), and with ``eval_flip``
+the graph also runs the mirrored crop and averages, as ``eval_landmarks`` does.
 """
 
 from __future__ import annotations
