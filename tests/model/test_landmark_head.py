@@ -130,6 +130,6 @@ def test_flip_averaged_landmarks_are_mirror_symmetric(head):
     with torch.no_grad():
         _, lm = m.eval_landmarks(x)
         _, lm_flipped = m.eval_landmarks(torch.flip(x, dims=[-1]))
-        plain = m._plain_eval_landmarks(x)
+        plain = m._eval_once(x)[1]
     torch.testing.assert_close(lm_flipped, torch.as_tensor(flip_landmarks(lm.numpy(), 32)), atol=1e-4, rtol=0)
     assert not torch.allclose(lm, plain, atol=1e-3)  # the flip changed the answer (an untrained net is not symmetric)

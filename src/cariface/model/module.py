@@ -338,17 +338,17 @@ class CariFaceModule(L.LightningModule):
         With ``eval_flip`` the landmarks are the mean of this crop's and those of its
         mirror image (flipped back and re-ordered); the mesh and pose stay this crop's.
         """
+        out, lm = self._eval_once(image)
+        if self.hparams.get("eval_flip", False):
+            lm = 0.5 * (lm + self.mirror_landmarks(self._eval_once(torch.flip(image, dims=[-1]))[1], image.shape[-1]))
+        return out, lm
+
+    def _eval_once(self, image: torch.Tensor) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+        """:meth:`eval_landmarks` of one crop, without the flip."""
         out = self(image)
         ids = self.eval_landmark_ids(out["vertices"], out["pose"])
         out["landmark_ids"] = ids  # (B,68), for callers that place the mesh (the Predictor)
-        lm = self.with_head(project(gather_landmarks(out["vertices"], ids), out["pose"]), out.get("head_landmarks"))
-        if self.hparams.get("eval_flip", False):
-            lm = 0.5 * (lm + self.mirror_landmarks(self._plain_eval_landmarks(torch.flip(image, dims=[-1])), image.shape[-1]))
-        return out, lm
-
-    def _plain_eval_landmarks(self, image: torch.Tensor) -> torch.Tensor:
-        o = self(image)
-        return self.predict_eval_landmarks(o["vertices"], o["pose"], o.get("head_landmarks"))
+        return out, self.with_head(project(gather_landmarks(out["vertices"], ids), out["pose"]), out.get("head_landmarks"))
 
     def mirror_landmarks(self, landmarks: torch.Tensor, width: int) -> torch.Tensor:
         """(B,68,2) landmarks of a mirrored crop of ``width`` px -> those of the crop (x -> width - 1 - x, re-ordered)."""
