@@ -53,10 +53,10 @@ class LandmarkGraph(nn.Module):
     def __init__(self, model, dtype: torch.dtype = torch.float64):
         super().__init__()
         self.encoder, self.decoder, self.pose_head = model.encoder, model.decoder, model.pose_head
-        self.head, self.with_head = model.landmark_head, model.with_head
+        # the head is registered here (its weights are the graph's) and run through the model's encode
+        self.head, self.encode, self.with_head = model.landmark_head, model.encode, model.with_head
         self.flip = bool(model.hparams.get("eval_flip", False))
         self.mirror = model.mirror_landmarks
-        self.image_size = int(model.hparams.image_size)
         self.shape_dim = int(model.hparams.shape_dim)
         lm = model.landmark_ids.cpu().numpy()
         cand = model.contour_candidates.cpu().numpy()
@@ -88,11 +88,7 @@ class LandmarkGraph(nn.Module):
         return lm, pose, ids
 
     def _landmarks(self, image: torch.Tensor):
-        if self.head is not None:
-            out, f8, f16 = self.encoder.pyramid(image)
-            head_lm = self.head(f8, f16, self.image_size)
-        else:
-            out, head_lm = self.encoder(image), None
+        out, head_lm = self.encode(image)
         code, raw_pose = out[:, : self.shape_dim], out[:, self.shape_dim :]
         dr = self.decoder(code).float()
         pose = self.pose_head(raw_pose.float())

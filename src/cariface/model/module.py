@@ -250,11 +250,7 @@ class CariFaceModule(L.LightningModule):
     def forward(self, image: torch.Tensor) -> dict[str, torch.Tensor]:
         """image (B,3,H,W) normalised -> dict(dr (B,V,9), vertices (B,V,3) template units, pose (B,6)
         [, head_landmarks (B,68,2) crop px when the landmark head is enabled])."""
-        if self.landmark_head is not None:
-            out, f8, f16 = self.encoder.pyramid(image)
-            head_lm = self.landmark_head(f8, f16, int(self.hparams.image_size))
-        else:
-            out, head_lm = self.encoder(image), None
+        out, head_lm = self.encode(image)
         code, raw_pose = out[:, : self.hparams.shape_dim], out[:, self.hparams.shape_dim :]
         dr = self.decoder(code)
         # the sparse solve runs in full float32 whatever the trainer's precision
@@ -265,6 +261,13 @@ class CariFaceModule(L.LightningModule):
         if head_lm is not None:
             res["head_landmarks"] = head_lm
         return res
+
+    def encode(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """image (B,3,H,W) -> (encoder code (B, shape_dim + 6), head landmarks (B,68,2) crop px or None)."""
+        if self.landmark_head is None:
+            return self.encoder(image), None
+        out, f8, f16 = self.encoder.pyramid(image)
+        return out, self.landmark_head(f8, f16, int(self.hparams.image_size))
 
     def landmark_ids_for(self, vertices, pose, target=None, silhouette: bool | None = None, mode: str = "label"):
         """(B,68) landmark vertex ids, silhouette-updated when enabled (see cariface.model.silhouette)."""
@@ -327,8 +330,12 @@ class CariFaceModule(L.LightningModule):
         forward pass's ``head_landmarks`` when the landmark head is enabled, replace
         the projected points its ``points`` setting names (:meth:`with_head`).
         """
-        return self.with_head(project(gather_landmarks(vertices, self.eval_landmark_ids(vertices, pose)), pose),
-                              head_landmarks)
+        return self._eval_points(vertices, pose, head_landmarks)[0]
+
+    def _eval_points(self, vertices, pose, head_landmarks=None):
+        """(label-free landmarks (B,68,2), the vertex ids (B,68) the projected ones come from)."""
+        ids = self.eval_landmark_ids(vertices, pose)
+        return self.with_head(project(gather_landmarks(vertices, ids), pose), head_landmarks), ids
 
     def eval_landmarks(self, image: torch.Tensor) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
         """Forward pass and label-free landmarks of crops ``image`` (B,3,S,S): (forward's dict, (B,68,2) crop px).
@@ -346,9 +353,8 @@ class CariFaceModule(L.LightningModule):
     def _eval_once(self, image: torch.Tensor) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
         """:meth:`eval_landmarks` of one crop, without the flip."""
         out = self(image)
-        ids = self.eval_landmark_ids(out["vertices"], out["pose"])
-        out["landmark_ids"] = ids  # (B,68), for callers that place the mesh (the Predictor)
-        return out, self.with_head(project(gather_landmarks(out["vertices"], ids), out["pose"]), out.get("head_landmarks"))
+        lm, out["landmark_ids"] = self._eval_points(out["vertices"], out["pose"], out.get("head_landmarks"))
+        return out, lm  # landmark_ids: for callers that place the mesh (the Predictor)
 
     def mirror_landmarks(self, landmarks: torch.Tensor, width: int) -> torch.Tensor:
         """(B,68,2) landmarks of a mirrored crop of ``width`` px -> those of the crop (x -> width - 1 - x, re-ordered)."""
