@@ -36,6 +36,7 @@ from cariface.model.decoder import ShapeDecoder
 from cariface.model.encoder import Encoder
 from cariface.model.landmark_head import HEAD_POINTS, LandmarkHead, head_loss
 from cariface.model.losses import landmark_loss, vertex_loss
+from cariface.model.lr_schedule import build_scheduler, check_lr_schedule
 from cariface.model.pose import PoseHead
 from cariface.model.silhouette import gather_landmarks, update_landmark_ids
 from cariface.utils.imagenet import IMAGENET_MEAN, IMAGENET_STD
@@ -128,6 +129,7 @@ class CariFaceModule(L.LightningModule):
         test_keep_images: int = 16,
         landmark_head: dict | None = None,
         eval_flip: bool = False,
+        lr_schedule: dict | None = None,
         template_obj: Any = None,
     ):
         super().__init__()
@@ -141,6 +143,7 @@ class CariFaceModule(L.LightningModule):
                              f"known: {sorted(HEAD_DEFAULTS)}")
         if head["points"] not in HEAD_POINTS:
             raise ValueError(f"model.landmark_head.points must be one of {HEAD_POINTS}, got {head['points']!r}")
+        lr_schedule = check_lr_schedule(_plain(lr_schedule))
         if loss_reduction not in ("sum", "mean"):
             raise ValueError(f"model.loss_reduction must be 'sum' or 'mean', got {loss_reduction!r}")
         self.save_hyperparameters(
@@ -164,6 +167,7 @@ class CariFaceModule(L.LightningModule):
                 "eval_flip": bool(eval_flip),
                 "landmark_head": {"enabled": bool(head["enabled"]), "weight": float(head["weight"]),
                                   "points": str(head["points"]), "width": int(head["width"])},
+                "lr_schedule": lr_schedule,
             }
         )
         from cariface.assets.templates import load_template
@@ -546,7 +550,14 @@ class CariFaceModule(L.LightningModule):
         # not hydra's instantiate: the node may come from a checkpoint file (cariface.utils.targets)
         from cariface.utils.targets import build_optimizer
 
-        return build_optimizer(copy.deepcopy(self.hparams.optimizer), self.parameters())
+        opt = build_optimizer(copy.deepcopy(self.hparams.optimizer), self.parameters())
+        node = check_lr_schedule(self.hparams.get("lr_schedule"))
+        # called by hand (no trainer) for a constant rate too, so the trainer is read only when there is one
+        trainer = self._trainer
+        sched = build_scheduler(opt, node, int(getattr(trainer, "max_steps", -1) or -1) if trainer else -1)
+        if sched is None:
+            return opt
+        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step", "frequency": 1}}
 
 
 def _dataset_positions(shares: list[list[dict[str, Any]]]) -> list[np.ndarray]:

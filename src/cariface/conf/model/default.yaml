@@ -22,6 +22,10 @@ optimizer:
   _target_: torch.optim.Adam
   _partial_: true
   lr: 1.0e-4
+lr_schedule:               # cariface.model.lr_schedule; the paper: a constant rate
+  kind: constant           # constant | cosine (from 1 to final_ratio x lr at trainer.max_steps)
+  warmup_steps: 0          # linear warm-up over this many steps first
+  final_ratio: 0.05
 solver_backend: auto        # auto (sparse on CPU, dense on CUDA) | sparse (block Cholesky) | cholmod | dense
 box_fill: 0.8333333333     # landmark box / crop side at pose zero (the data crop uses 1/1.2)
 test_keep_images: 16
