@@ -29,8 +29,17 @@ def test_warmup_then_cosine_and_constant():
     assert [lr_factor(s, 10, "constant", 2, 0.0) for s in (0, 1, 2, 9)] == pytest.approx([1 / 3, 2 / 3, 1, 1])
 
 
+def test_wsd_factor_hand_values():
+    # 11 steps (last = 10), decay from 0.6: constant through step 6, then linear to r at step 10
+    r = 0.2
+    f = [lr_factor(s, 11, "wsd", 0, r, 0.6) for s in range(11)]
+    assert f[:7] == pytest.approx([1.0] * 7)
+    assert f[7:] == pytest.approx([0.8, 0.6, 0.4, 0.2])
+    assert lr_factor(20, 11, "wsd", 0, r, 0.6) == pytest.approx(r)
+
+
 def test_bad_settings_are_named():
-    assert check_lr_schedule(None) == {"kind": "constant", "warmup_steps": 0, "final_ratio": 0.05}
+    assert check_lr_schedule(None) == {"kind": "constant", "warmup_steps": 0, "final_ratio": 0.05, "decay_from": 0.8}
     with pytest.raises(ValueError, match="kind must be one of"):
         check_lr_schedule({"kind": "step"})
     with pytest.raises(ValueError, match="unknown model.lr_schedule settings"):
@@ -48,7 +57,9 @@ def _model(schedule):
                           lr_schedule=schedule)
 
 
-@pytest.mark.parametrize("schedule, last", [({"kind": "cosine", "final_ratio": 0.1}, 1e-4), (None, 1e-3)])
+@pytest.mark.parametrize("schedule, last", [({"kind": "cosine", "final_ratio": 0.1}, 1e-4),
+                                            ({"kind": "wsd", "final_ratio": 0.3, "decay_from": 0.5}, 3e-4),
+                                            (None, 1e-3)])
 def test_lightning_steps_the_schedule(tmp_path, schedule, last):
     """After 6 real optimiser steps the rate is where the schedule puts the next step (cosine) or unchanged."""
     L.seed_everything(0)
@@ -61,4 +72,4 @@ def test_lightning_steps_the_schedule(tmp_path, schedule, last):
     lr = trainer.optimizers[0].param_groups[0]["lr"]
     # the scheduler has stepped 6 times: factor of step 6 of 6 is past the end, the floor
     assert lr == pytest.approx(last, rel=1e-6)
-    assert m.hparams.lr_schedule["kind"] == ("cosine" if schedule else "constant")
+    assert m.hparams.lr_schedule["kind"] == (schedule["kind"] if schedule else "constant")

@@ -23,9 +23,10 @@ optimizer:
   _partial_: true
   lr: 1.0e-4
 lr_schedule:               # cariface.model.lr_schedule; the paper: a constant rate
-  kind: constant           # constant | cosine (from 1 to final_ratio x lr at trainer.max_steps)
-  warmup_steps: 0          # linear warm-up over this many steps first
+  kind: constant           # constant | cosine (1 -> final_ratio x lr at trainer.max_steps) | wsd (constant, then
+  warmup_steps: 0          # linear from decay_from x max_steps to final_ratio); a linear warm-up over this many steps first
   final_ratio: 0.05
+  decay_from: 0.8
 solver_backend: auto        # auto (sparse on CPU, dense on CUDA) | sparse (block Cholesky) | cholmod | dense
 box_fill: 0.8333333333     # landmark box / crop side at pose zero (the data crop uses 1/1.2)
 test_keep_images: 16
