@@ -199,3 +199,37 @@ def test_foreign_non_empty_folder_is_refused_unless_forced(tmp_path, toy_model):
     generate_dataset(tmp_path / "empty", 2, seed=0, progress=False, face_model=toy_model, **SMALL)
     generate_dataset(out, 2, seed=0, progress=False, face_model=toy_model, force=True, **SMALL)
     assert (out / "notes.md").read_text() == "keep me" and (out / "dataset.json").is_file()
+
+
+def test_contour_top_setting_labels_and_template(tmp_path):
+    """contour_top=eye_corner writes the moved template with the set and labels points 0-2 / 14-16 on it;
+    at its default the cache key is the one the sets made before the setting have."""
+    import dataclasses
+
+    from cariface.assets.conventions import eye_corner_contour
+    from cariface.geometry.template import read_template
+    from cariface.synth.dataset import dataset_key
+    from tests.assets.test_conventions import _toy_with_grid
+
+    fm = _toy_with_grid()
+    base = {"num_samples": 4, "seed": 1, **SMALL}
+    assert dataset_key({**base, "contour_top": "template"}, fm) == dataset_key(base, fm)
+    assert dataset_key({**base, "contour_top": "eye_corner"}, fm) != dataset_key(base, fm)
+    out = tmp_path / "ds"
+    generate_dataset(out, 4, seed=1, progress=False, face_model=fm, contour_top="eye_corner", **SMALL)
+    moved = eye_corner_contour(fm.template)
+    written = read_template(out / "template")
+    np.testing.assert_array_equal(written.landmarks, moved.landmarks)
+    np.testing.assert_array_equal(written.contour_candidates, moved.contour_candidates)
+    # the same samples with the template's convention: only the moved contour points differ
+    ref = tmp_path / "ref"
+    generate_dataset(ref, 4, seed=1, progress=False, face_model=dataclasses.replace(fm), **SMALL)
+    names = sorted(p.name for p in (out / "landmarks").iterdir())
+    assert len(names) == 4
+    a = np.stack([np.load(out / "landmarks" / n) for n in names])
+    b = np.stack([np.load(ref / "landmarks" / n) for n in names])
+    moved_ids = [0, 1, 2, 14, 15, 16]
+    keep = [k for k in range(68) if k not in moved_ids]
+    np.testing.assert_allclose(a[:, keep], b[:, keep])
+    up = (a[:, moved_ids, 1] - b[:, moved_ids, 1]).mean()  # image y grows downwards
+    assert up < -0.1  # pixels: the contour's top moved up towards the eye corners

@@ -27,6 +27,7 @@ encode: basis              # basis: blend per-basis DRs (fast) | exact: encode e
 paint_size: 256            # side of the per-sample albedo map, pixels
 contour_threshold: 0.05    # camera-frame normal z above which a contour landmark keeps its fixed vertex
 contour_front: 0.15        # candidate lines continued to this fraction of the landmark's angle (null: template lines)
+contour_top: template      # contour points 0-2 / 14-16: template (BFM's) | eye_corner (300-W: from the eye corners' height)
 max_rotation: 1.0          # soft cap of per-vertex DR rotation, radians
 max_log_stretch: 1.0       # soft cap of the per-vertex log-stretch (Frobenius norm)
 

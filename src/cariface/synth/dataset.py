@@ -31,8 +31,10 @@ import torch
 from cariface.utils.cache import ContentHash
 from cariface.utils.files import atomic_write_bytes
 
-from .world import (GENERATOR_VERSION, RUNTIME_KEYS, SynthWorld, assignment, default_cache_root, merge_settings,
-                    resolve_face_model)
+from cariface.assets.conventions import with_contour_top
+
+from .world import (GENERATOR_VERSION, LATE_DEFAULTS, RUNTIME_KEYS, SynthWorld, assignment, default_cache_root,
+                    merge_settings, resolve_face_model)
 
 SUBDIRS = ("images", "landmarks", "vertices", "meta")
 LIST_FILES = {
@@ -83,7 +85,8 @@ def write_sample(out: Path, sample, settings: dict) -> None:
 
 
 def _settings_record(settings: dict) -> dict:
-    return {k: v for k, v in settings.items() if k not in RUNTIME_KEYS}
+    return {k: v for k, v in settings.items()
+            if k not in RUNTIME_KEYS and not (k in LATE_DEFAULTS and v == LATE_DEFAULTS[k])}
 
 
 # ------------------------------------------------------------ workers
@@ -228,7 +231,9 @@ def generate_dataset(out_dir: str | os.PathLike, num_samples: int, seed: int = 0
     atomic_write_bytes(info_path, json.dumps({**record, "num_samples": num_samples, "complete": False}, indent=1).encode())
     from cariface.geometry.template import write_template_folder
 
-    write_template_folder(face_model.template, out / "template")
+    # the labels' template (cariface.assets.conventions) is the one the model trains on
+    written = with_contour_top(face_model, settings["contour_top"]).template
+    write_template_folder(written, out / "template")
 
     todo = [i for i in range(num_samples) if not (out / "meta" / f"{sample_name(i)}.json").is_file()]
     batch = int(settings["batch_size"])
@@ -261,7 +266,7 @@ def generate_dataset(out_dir: str | os.PathLike, num_samples: int, seed: int = 0
         counts = write_lists(out, num_samples, seed, settings)
     complete = counts["train"] + counts["test"] == num_samples
     info = {**record, "num_samples": num_samples, "complete": complete, "counts": counts,
-            "template": face_model.template.name, "num_vertices": int(face_model.template.num_vertices),
+            "template": written.name, "num_vertices": int(written.num_vertices),
             "seconds": round(time.perf_counter() - t0, 2)}
     atomic_write_bytes(info_path, json.dumps(info, indent=1).encode())
     return out
@@ -281,7 +286,9 @@ def dataset_key(settings: dict, face_model) -> str:
     s = dict(settings)
     num = int(s.pop("num_samples", 2000))
     seed = int(s.pop("seed", 0))
-    merged = _settings_record(merge_settings(s))
+    full = merge_settings(s)
+    merged = _settings_record(full)
+    face_model = with_contour_top(face_model, full["contour_top"])
     blob = json.dumps({"settings": merged, "num_samples": num, "seed": seed, "generator": GENERATOR_VERSION,
                        "template": _template_hash(face_model.template)}, sort_keys=True)
     return ContentHash("").raw(blob.encode()).hexdigest()

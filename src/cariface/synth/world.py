@@ -23,6 +23,8 @@ from scipy.spatial.transform import Rotation
 from cariface.geometry import camera
 from cariface.utils.files import cache_root
 
+from cariface.assets.conventions import CONTOUR_TOPS, with_contour_top
+
 from .labels import extend_candidates, landmark_labels
 from .looks import LOOKS, PaintLayout, background, finish, head_extras, paint_map, sample_look, sample_shading
 from .render import RenderMesh, get_renderer
@@ -45,6 +47,9 @@ DEFAULT_SETTINGS: dict = {
     "paint_size": 256,
     "contour_threshold": 0.05,
     "contour_front": 0.15,
+    # where contour points 0-2 / 14-16 sit (cariface.assets.conventions): template (the BFM's
+    # points) | eye_corner (the 300-W convention); the model trains on the template written with the set
+    "contour_top": "template",
     "max_rotation": 1.0,
     "max_log_stretch": 1.0,
     "pose": {
@@ -65,6 +70,9 @@ DEFAULT_SETTINGS: dict = {
 IMAGE_FORMATS = ("jpg", "png")
 # settings that change no sample (excluded from the cache key)
 RUNTIME_KEYS = ("workers", "basis_cache")
+# settings added after a generator version, left out of the cache key at their default so
+# the sets made before them keep their keys
+LATE_DEFAULTS = {"contour_top": "template"}
 def default_cache_root() -> Path:
     """Where synthetic sets are cached: ``cache_root()/synth`` (see :mod:`cariface.utils.files`)."""
     return cache_root() / "synth"
@@ -101,6 +109,8 @@ def merge_settings(overrides: dict | None) -> dict:
 
 
 def _validate(s: dict) -> None:
+    if s["contour_top"] not in CONTOUR_TOPS:
+        raise ValueError(f"contour_top must be one of {CONTOUR_TOPS}, got {s['contour_top']!r}")
     if not (isinstance(s["image_size"], int) and s["image_size"] >= 16):
         raise ValueError(f"image_size must be an int >= 16, got {s['image_size']!r}")
     for k in ("test_fraction", "artist_fraction"):
@@ -263,8 +273,11 @@ class SynthWorld:
         self.mesh = RenderMesh(self.template.vertices, self.template.faces)
         self.layout = PaintLayout(self.template, int(settings["paint_size"]))
         self.uv = self.mesh.extend(self.layout.uv.astype(np.float64))
+        # the labels' convention only: shapes, paint and images follow the face model's own landmarks,
+        # so a set differs from the template-convention one in points 0-2 / 14-16 alone
+        self.label_template = with_contour_top(face_model, settings["contour_top"]).template
         front = settings["contour_front"]
-        self.candidates = None if front is None else extend_candidates(self.template, float(front))
+        self.candidates = None if front is None else extend_candidates(self.label_template, float(front))
 
     def make(self, indices: list[int]) -> list[Sample]:
         """Samples of the given indices (decoded together, so pass one chunk at a time)."""
@@ -282,7 +295,7 @@ class SynthWorld:
         R = camera.pose_rotation(torch.as_tensor(pose)).numpy()
         ext = self.mesh.extend(verts)
         normals = self.mesh.vertex_normals(ext)
-        labels = landmark_labels(verts, pose, self.template, normals[: len(verts)],
+        labels = landmark_labels(verts, pose, self.label_template, normals[: len(verts)],
                                  self.settings["contour_threshold"], self.candidates, R)
         mix = self.settings["looks"][domain]
         names = sorted(mix)
