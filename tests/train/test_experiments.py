@@ -106,3 +106,12 @@ def test_demo_uses_the_transfer_world_and_augmentation_at_a_smaller_budget(tmp_p
         assert cfg.callbacks.real_transfer.folder and cfg.callbacks.model_checkpoint.monitor == "val/nme_iod"
     assert demo.trainer.max_steps < transfer.trainer.max_steps
     assert demo.data.synthetic.num_samples < transfer.data.synthetic.num_samples
+    # demo keeps the paper's constant rate; transfer decays over its last part (docs/sim2real.md)
+    from cariface.model.lr_schedule import check_lr_schedule, lr_factor
+    assert check_lr_schedule(demo.model.lr_schedule)["kind"] == "constant"
+    node = check_lr_schedule(transfer.model.lr_schedule)
+    total = transfer.trainer.max_steps
+    assert node["kind"] == "wsd"
+    assert lr_factor(total // 2, total, node["kind"], node["warmup_steps"], node["final_ratio"], node["decay_from"]) == 1.0
+    assert lr_factor(total - 1, total, node["kind"], node["warmup_steps"], node["final_ratio"],
+                     node["decay_from"]) == pytest.approx(node["final_ratio"])

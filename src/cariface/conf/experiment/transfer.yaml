@@ -1,10 +1,11 @@
 # @package _global_
-# Best synthetic-only recipe for real caricatures on a 2-core CPU machine (47 minutes
-# measured, data generation included; budget 2 hours): the synth-3 world, 6,000 samples at
-# 128 px, an ImageNet-pretrained EfficientNet-Lite0 version of the paper's network with the
-# 2D landmark head and the test-time flip, 3,000 steps of 16, crops whose scale and centre
-# vary, art-filter re-drawings; the real dev set is logged as real/* at every validation
-# (callbacks.real_transfer). docs/sim2real.md.
+# Best synthetic-only recipe for real caricatures on a 2-core CPU machine (budget 2 hours,
+# data generation included; 80 minutes measured, real dev set 11.6 % NME iod at crop 1.2:
+# docs/sim2real.md): the synth-3 world, 12,000 samples
+# at 128 px, an ImageNet-pretrained EfficientNet-Lite0 version of the paper's network with the
+# 2D landmark head and the test-time flip, 5,000 steps of 16 at a constant rate that decays
+# linearly over the last fifth, crops whose scale and centre vary, art-filter re-drawings; the
+# real dev set is logged as real/* at every validation (callbacks.real_transfer).
 #   python -m cariface.train +experiment=transfer
 defaults:
   - override /data: synthetic
@@ -13,7 +14,7 @@ defaults:
 task_name: transfer
 data:
   synthetic:
-    num_samples: 6000
+    num_samples: 12000
     seed: 0
     image_size: 128
     workers: 2
@@ -32,20 +33,24 @@ model:
   landmark_head:           # soft-argmax heat maps for the inner points (cariface.model.landmark_head): on the
     enabled: true          # dev set 23.2 -> 19.5 % at crop 1.2 at the demo budget (docs/sim2real.md)
     weight: 1000.0         # its loss (crop sides) brought level with E_ver (about 80 at the start)
-    points: all            # after 3,000 steps the head's contour beats the mesh's rule on the dev set
+    points: all            # after 3,000 steps the head's contour beat the mesh's rule on the dev set
                            # (13.1 against 13.8 % at crop 1.2; at the demo's 400 steps it is the other way round)
   eval_flip: true          # test-time flip: a further 1.1 points on the dev set
   pca:
     max_meshes: 1000
   optimizer:
     lr: 3.0e-4
+  lr_schedule:             # constant, then linear to 5 % over the last fifth (cariface.model.lr_schedule)
+    kind: wsd
+    decay_from: 0.8
+    final_ratio: 0.05
 trainer:
   accelerator: cpu
-  max_steps: 3000
-  val_check_interval: 250
+  max_steps: 5000
+  val_check_interval: 500
   log_every_n_steps: 25
 callbacks:
   lambda_schedule:
-    switch_step: 1500
+    switch_step: 2500
   last_checkpoint:
-    every_n_train_steps: 250
+    every_n_train_steps: 500
