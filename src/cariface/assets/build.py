@@ -310,22 +310,34 @@ def _candidates(rows: np.ndarray, cols: np.ndarray, landmarks: np.ndarray) -> np
             start = max(0, below[-1] - 2) if len(below) else 0
             out[j] = col[start:start + K]
             continue
-        side = -1 if j < 8 else 1
-        row = np.flatnonzero((rows == rows[lm]) & (np.sign(cols) == side))
-        row = row[np.argsort(-side * cols[row])]  # outermost (back) first
-        c_lm = abs(cols[lm])
-        c_front = min(int(np.floor(CANDIDATE_FRONT * c_lm)), c_lm - 1)
-        sel = row[(np.abs(cols[row]) >= c_front)]
-        if len(sel) < K:
-            sel = row[:K]
-        idx = np.unique(np.round(np.linspace(0, len(sel) - 1, K)).astype(int))
-        if len(idx) < K:
-            raise ValueError(f"contour row {j} has only {len(sel)} vertices (need {K})")
-        # Put the landmark itself in (replacing the nearest sample keeps the order strict).
-        pos = int(np.flatnonzero(sel == lm)[0])
-        idx[np.argmin(np.abs(idx - pos))] = pos
-        out[j] = sel[idx]
+        out[j] = row_candidates(rows, cols, int(lm), -1 if j < 8 else 1, K, f"contour row {j}")
     return out
+
+
+def row_candidates(rows: np.ndarray, cols: np.ndarray, lm: int, side: int, k: int, label: str) -> np.ndarray:
+    """(k,) candidate ids along landmark vertex ``lm``'s grid row, back (outermost) -> front, ``lm`` among them.
+
+    rows, cols: (V,) grid row and signed column of each vertex; side: -1 (image left) or 1.
+    The row runs from the back of the mesh to CANDIDATE_FRONT x the landmark's column,
+    sampled evenly. ``label`` names the row in the error.
+
+    Raises:
+        ValueError: the row has fewer than k vertices on that side, or lacks ``lm``.
+    """
+    row = np.flatnonzero((rows == rows[lm]) & (np.sign(cols) == side))
+    row = row[np.argsort(-side * cols[row])]  # outermost (back) first
+    c_lm = abs(int(cols[lm]))
+    c_front = min(int(np.floor(CANDIDATE_FRONT * c_lm)), c_lm - 1)
+    sel = row[(np.abs(cols[row]) >= c_front)]
+    if len(sel) < k:
+        sel = row[:k]
+    idx = np.unique(np.round(np.linspace(0, len(sel) - 1, k)).astype(int))
+    if len(idx) < k or lm not in sel:
+        raise ValueError(f"{label} has only {len(sel)} vertices (need {k}, landmark vertex {lm} among them)")
+    # Put the landmark itself in (replacing the nearest sample keeps the order strict).
+    pos = int(np.flatnonzero(sel == lm)[0])
+    idx[np.argmin(np.abs(idx - pos))] = pos
+    return sel[idx]
 
 
 def build_face_model_arrays(bfm: dict[str, np.ndarray]) -> dict[str, np.ndarray]:

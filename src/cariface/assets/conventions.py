@@ -59,33 +59,15 @@ def eye_corner_contour(template):
             raise ValueError(f"template {template.name!r} has no grid row {want} on the side of landmark {j}")
         lm[j] = pool[np.argmin(np.abs(cols[pool] - cols[lm[j]]))]
         lm[16 - j] = mirror[lm[j]]
+    # the built-in template's candidate rule; imported here as the builder pulls in scipy and matplotlib
+    from cariface.assets.build import row_candidates
+
     cand = np.asarray(template.contour_candidates, dtype=np.int64).copy()
     for j in (*_TOP, *(16 - j for j in _TOP)):
-        cand[j] = _row_candidates(rows, cols, int(lm[j]), cand.shape[1])
+        v = int(lm[j])
+        cand[j] = row_candidates(rows, cols, v, int(np.sign(cols[v])), cand.shape[1],
+                                 f"grid row {rows[v]} on landmark vertex {v}'s side")
     return dataclasses.replace(template, landmarks=lm, contour_candidates=cand, name=template.name + _SUFFIX)
-
-
-def _row_candidates(rows: np.ndarray, cols: np.ndarray, lm: int, k: int) -> np.ndarray:
-    """(k,) candidate ids along landmark vertex ``lm``'s grid row, back (outermost) -> front, ``lm`` among them.
-
-    The built-in template's rule (cariface.assets.build): the row from the back of the
-    mesh to CANDIDATE_FRONT x the landmark's column, sampled evenly.
-    """
-    from cariface.assets.build import CANDIDATE_FRONT
-
-    side = np.sign(cols[lm])
-    row = np.flatnonzero((rows == rows[lm]) & (np.sign(cols) == side))
-    row = row[np.argsort(-side * cols[row])]
-    c_lm = abs(int(cols[lm]))
-    sel = row[np.abs(cols[row]) >= min(int(np.floor(CANDIDATE_FRONT * c_lm)), c_lm - 1)]
-    if len(sel) < k:
-        sel = row[:k]
-    idx = np.unique(np.round(np.linspace(0, len(sel) - 1, k)).astype(int))
-    if len(idx) < k or lm not in sel:
-        raise ValueError(f"grid row {rows[lm]} has only {len(sel)} vertices on landmark vertex {lm}'s side (need {k})")
-    pos = int(np.flatnonzero(sel == lm)[0])
-    idx[np.argmin(np.abs(idx - pos))] = pos
-    return sel[np.sort(idx)]
 
 
 def with_contour_top(face_model, mode: str):
