@@ -1,9 +1,12 @@
 """Preview grid for docs/sim2real.md: synthetic samples (top rows) beside real dev caricatures (bottom row).
 
     python benchmarks/sim2real_preview.py [--out docs/img/sim2real_preview.png] [--real ../shared/reference/caricature_data_dev]
+                                          [--experiment transfer]
 
-The synthetic rows are samples 0-11 of the current generator's default mix (seed 0);
-the real row is the first six dev images by number, letterboxed to the same tiles.
+The synthetic rows are samples 0-11 of the current generator's default mix (seed 0), or
+of the world an experiment config sets (its ``data.synthetic`` settings, e.g. the
+``transfer`` recipe's caricature proportions); the real row is the first six dev images
+by number, letterboxed to the same tiles.
 """
 
 from __future__ import annotations
@@ -32,8 +35,20 @@ def main() -> None:
     ap.add_argument("--out", default="docs/img/sim2real_preview.png")
     ap.add_argument("--real", type=Path, default=Path("../shared/reference/caricature_data_dev"))
     ap.add_argument("--size", type=int, default=160)
+    ap.add_argument("--experiment", default=None, help="an experiment config whose data.synthetic world to draw")
     a = ap.parse_args()
-    syn = [s.image for s in SynthWorld(merge_settings({"image_size": a.size}), 0).make(list(range(12)))]
+    settings = {}
+    if a.experiment:
+        from omegaconf import OmegaConf
+
+        import cariface
+
+        cfg = OmegaConf.load(Path(cariface.__file__).parent / "conf" / "experiment" / f"{a.experiment}.yaml")
+        settings = OmegaConf.to_container(cfg.data.synthetic)
+        for k in ("num_samples", "seed", "workers"):
+            settings.pop(k, None)
+    settings["image_size"] = a.size
+    syn = [s.image for s in SynthWorld(merge_settings(settings), 0).make(list(range(12)))]
     files = sorted(a.real.glob("*.jpg"), key=lambda p: int(p.stem) if p.stem.isdigit() else 0)[:6]
     real = [tile(cv2.cvtColor(cv2.imread(str(f)), cv2.COLOR_BGR2RGB), a.size) for f in files]
     grid = np.vstack([np.hstack(syn[:6]), np.hstack(syn[6:12]), np.hstack(real)])

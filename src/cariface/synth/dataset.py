@@ -33,6 +33,7 @@ from cariface.utils.files import atomic_write_bytes
 
 from cariface.assets.conventions import with_contour_top
 
+from .shapes import LATE_EXAGGERATION
 from .world import (GENERATOR_VERSION, LATE_DEFAULTS, RUNTIME_KEYS, SynthWorld, assignment, default_cache_root,
                     merge_settings, resolve_face_model)
 
@@ -85,8 +86,13 @@ def write_sample(out: Path, sample, settings: dict) -> None:
 
 
 def _settings_record(settings: dict) -> dict:
-    return {k: v for k, v in settings.items()
-            if k not in RUNTIME_KEYS and not (k in LATE_DEFAULTS and v == LATE_DEFAULTS[k])}
+    out = {k: v for k, v in settings.items()
+           if k not in RUNTIME_KEYS and not (k in LATE_DEFAULTS and v == LATE_DEFAULTS[k])}
+    if "exaggeration" in out:
+        out["exaggeration"] = {dom: {k: v for k, v in fields.items()
+                                     if not (k in LATE_EXAGGERATION and v == LATE_EXAGGERATION[k])}
+                               for dom, fields in out["exaggeration"].items()}
+    return out
 
 
 # ------------------------------------------------------------ workers

@@ -32,6 +32,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import math
+
 import numpy as np
 import torch
 
@@ -58,6 +60,24 @@ _REGION_STYLE: dict[str, tuple[tuple[float, float, float], float]] = {
 }
 _CENTRAL = ("nose", "mouth", "chin", "forehead")
 
+# Caricature proportions (Exaggeration.proportions): smooth warps of the decoded mesh,
+# name -> (lo, hi) uniform range of the warp's log-scale (times proportion_scale).
+# Caricaturists widen noses and mouths, enlarge eyes and lengthen the lower face
+# and chin well beyond what the face model's identity space spans, and the DR's
+# region stretches hardly move the landmark ratios (the solve spreads a local
+# stretch over the whole face). The ranges were set so the landmark ratios of the
+# generated faces (nose, mouth and eye width, face height and jaw width over the
+# inter-ocular distance) cover those of real caricatures (docs/sim2real.md,
+# "Proportions"); the dev set was a check of ranges only.
+PROPORTION_WARPS: dict[str, tuple[float, float]] = {
+    "nose_width": (0.0, 1.0),    # x about the nose's midline, lower nose
+    "mouth_width": (-0.1, 0.7),  # x about the mouth's centre, mouth region
+    "eye_size": (-0.1, 0.5),     # x and y about each eye's centre
+    "lower_face": (-0.1, 0.5),   # y of everything below the eyes, about the eye line
+    "chin_length": (-0.1, 0.5),  # y of the chin region, about the lower lip
+    "jaw_width": (-0.2, 0.4),    # x of the jaw below the nose, about the face's midline
+}
+
 
 @dataclass
 class Exaggeration:
@@ -78,6 +98,10 @@ class Exaggeration:
         component that opens the lips most gets an extra U(mouth_open_sd) standard
         deviations towards opening, and the one that widens the mouth most an extra
         U(grin_sd) (a grin). 0 draws nothing (synth-2's samples).
+    proportions: probability of caricature proportions: smooth warps of the decoded
+        mesh with log-scales drawn from :data:`PROPORTION_WARPS` times
+        ``proportion_scale`` (wide noses and mouths, big eyes, long lower faces).
+        0 draws nothing (synth-3's samples).
     """
 
     global_gain: tuple = (1.6, 2.8)
@@ -95,6 +119,8 @@ class Exaggeration:
     mouth_open: float = 0.7
     mouth_open_sd: tuple = (2.5, 6.0)
     grin_sd: tuple = (1.0, 3.0)
+    proportions: float = 0.0
+    proportion_scale: float = 1.0
 
 
 DEFAULT_EXAGGERATION: dict[str, Exaggeration] = {
@@ -105,6 +131,11 @@ DEFAULT_EXAGGERATION: dict[str, Exaggeration] = {
         mouth_open=0.4, mouth_open_sd=(1.5, 4.0), grin_sd=(0.5, 2.0),
     ),
 }
+
+
+# fields added after synth-3, left out of a set's settings record at these values so the
+# sets made before them keep their cache keys (cariface.synth.dataset)
+LATE_EXAGGERATION = {"proportions": 0.0, "proportion_scale": 1.0}
 
 
 def exaggeration_from_dict(d: dict | None) -> dict[str, Exaggeration]:
@@ -129,6 +160,7 @@ class ShapeParams:
     tilt: (R,) left/right tilt of each region's weight.
     bump_centre (nb,) vertex ids, bump_width (nb,) template units,
     bump_stretch (nb, 6) log-stretch upper triangles, bump_rotation (nb, 3) axis-angle.
+    warps: log-scales of the proportion warps by name (:data:`PROPORTION_WARPS`); empty for none.
     """
 
     id_coef: np.ndarray
@@ -143,6 +175,7 @@ class ShapeParams:
     bump_rotation: np.ndarray
     strength: float = 1.0
     extras: dict = field(default_factory=dict)
+    warps: dict = field(default_factory=dict)
 
     def summary(self) -> dict:
         """JSON-friendly summary for the sample's meta file."""
@@ -152,7 +185,30 @@ class ShapeParams:
             "region_scale": {n: round(float(s), 4) for n, s in zip(REGION_NAMES, self.region_scale)},
             "num_bumps": int(len(self.bump_centre)),
             "strength": float(self.strength),
+            **({"warps": {k: round(v, 4) for k, v in self.warps.items()}} if self.warps else {}),
         }
+
+
+def _warp_fields(template, region_w: dict) -> dict[str, torch.Tensor]:
+    """(V,) weight fields of the proportion warps, mostly off each other's landmarks (a
+    wider nose must not push the eyes apart): the lower nose, the mouth and chin regions,
+    the eyes (corners and lids, not the brows) and the jaw below the nose.
+
+    Each eye's field still reaches the other eye's inner corner (weight about 0.25 at a
+    real face's spacing), so growing the eyes also narrows the gap between them a little
+    (the ``transfer`` run of docs/sim2real.md was trained with these fields)."""
+    from .regions import _gauss_to_points, _landmarks
+
+    lm = _landmarks(template)
+    v = np.asarray(template.vertices, dtype=np.float64)
+    iod = inter_ocular(template)
+    below_nose = 1.0 / (1.0 + np.exp((v[:, 1] - v[lm[33], 1]) / (0.1 * iod)))
+    out = {k: region_w[k] for k in ("mouth", "chin")}
+    out["nose"] = _gauss_to_points(v, v[lm[30:36]], 0.2 * iod)
+    out["eye_l"] = _gauss_to_points(v, v[lm[36:42]], 0.2 * iod)
+    out["eye_r"] = _gauss_to_points(v, v[lm[42:48]], 0.2 * iod)
+    out["jaw"] = _gauss_to_points(v, v[lm[3:14]], 0.3 * iod) * below_nose
+    return {k: torch.as_tensor(w, dtype=torch.float64) for k, w in out.items()}
 
 
 _SUB_BATCH = 16  # shapes per DR assembly and solve in decode
@@ -278,6 +334,9 @@ class ShapeSampler:
         self._face_columns = tuple(np.ascontiguousarray(faces[:, k]) for k in range(3))
         self._front = np.nonzero(self._vertex_normal_z() > 0.2)[0]
         self._mouth_components = mouth_components(face_model)
+        self._warp_fields = _warp_fields(self.template, w)
+        self._landmark_ids = torch.as_tensor(np.asarray(self.template.landmarks, dtype=np.int64))
+        self._warp_soft = 0.1 * self.iod  # width of the lower-face warp's step at the eye line
         self._basis_r = self._basis_L = None
         self._basis32 = None
         if encode == "basis":
@@ -368,7 +427,11 @@ class ShapeSampler:
             exp_coef = exp_coef.copy()
             exp_coef[k_open] += s_open * rng.uniform(*ex.mouth_open_sd)
             exp_coef[k_wide] += s_wide * rng.uniform(*ex.grin_sd)
-        return ShapeParams(id_coef, exp_coef, gain, region_gain, region_scale, tilt, centre, width, stretch, rotation)
+        warps = {}
+        if ex.proportions > 0 and rng.uniform() < ex.proportions:  # drawn last: synth-3 streams stay as they were
+            warps = {n: float(rng.uniform(lo, hi)) * ex.proportion_scale for n, (lo, hi) in PROPORTION_WARPS.items()}
+        return ShapeParams(id_coef, exp_coef, gain, region_gain, region_scale, tilt, centre, width, stretch, rotation,
+                           warps=warps)
 
     def _log_dr(self, params: list[ShapeParams]) -> tuple[np.ndarray, np.ndarray]:
         """Capped rotation (3, B, V) and log-stretch (6, B, V, sym layout) of a batch.
@@ -457,7 +520,8 @@ class ShapeSampler:
         """
         # Sub-batches keep the (6, b, V) float32 work arrays near the size of
         # a core's L2 cache: about 1.4x faster per shape than one batch of 64.
-        parts = [self.dm.solve(self.build_transforms(params[k:k + _SUB_BATCH])) for k in range(0, len(params), _SUB_BATCH)]
+        parts = [self._warp(self.dm.solve(self.build_transforms(params[k:k + _SUB_BATCH])), params[k:k + _SUB_BATCH])
+                 for k in range(0, len(params), _SUB_BATCH)]
         out = torch.cat(parts)
         todo = torch.nonzero(torch.cat([self._degenerate(x) for x in parts])).flatten().tolist()
         for _ in range(max_retries):
@@ -465,7 +529,7 @@ class ShapeSampler:
                 break
             for i in todo:
                 params[i].strength *= 0.6
-            redo = self.dm.solve(self.build_transforms([params[i] for i in todo]))
+            redo = self._warp(self.dm.solve(self.build_transforms([params[i] for i in todo])), [params[i] for i in todo])
             out[todo] = redo
             bad = self._degenerate(redo)
             todo = [i for i, b in zip(todo, bad.tolist()) if b]
@@ -475,6 +539,42 @@ class ShapeSampler:
             out[i] = (face - face.mean(dim=0, keepdim=True)).to(out.dtype)
         v = out.numpy().astype(np.float64)
         return v - v.mean(axis=1, keepdims=True)  # zero mean in float64, as the release stores meshes
+
+    def _warp(self, verts: torch.Tensor, params: list[ShapeParams]) -> torch.Tensor:
+        """Apply each shape's proportion warps (in place) to its solved (V, 3) vertices.
+
+        A warp scales one coordinate about a centre taken from the solved mesh's
+        landmark vertices, blended by a smooth weight field w in [0, 1]:
+        x' = x + w (s - 1)(x - c). With Gaussian-like fields it stays one-to-one
+        for s up to about 3; the log-scale is multiplied by the shape's strength,
+        so a redraw at lower strength also softens it.
+        """
+        if not any(p.warps for p in params):
+            return verts
+        lm = self._landmark_ids
+        f = self._warp_fields
+        for b, p in enumerate(params):
+            if not p.warps or p.strength == 0:
+                continue
+            v = verts[b]
+            P = v[lm]
+            def scale(name, axis, weight, centre):
+                k = math.exp(p.warps.get(name, 0.0) * p.strength) - 1.0
+                if k != 0.0:
+                    v[:, axis] += weight.to(v.dtype) * k * (v[:, axis] - centre)
+            scale("nose_width", 0, f["nose"], P[27:36, 0].mean())
+            scale("mouth_width", 0, f["mouth"], P[48:60, 0].mean())
+            for side, ids in (("eye_l", slice(36, 42)), ("eye_r", slice(42, 48))):
+                c = P[ids].mean(dim=0)
+                scale("eye_size", 0, f[side], c[0])
+                scale("eye_size", 1, f[side], c[1])
+            P = v[lm]
+            eye_y = P[36:48, 1].mean()
+            scale("lower_face", 1, torch.sigmoid((eye_y - v[:, 1]) / self._warp_soft), eye_y)
+            P = v[lm]
+            scale("chin_length", 1, f["chin"], P[57, 1])
+            scale("jaw_width", 0, f["jaw"], P[27:31, 0].mean())
+        return verts
 
     def _degenerate(self, verts: torch.Tensor) -> torch.Tensor:
         """(B, V, 3) -> (B,) bool: non-finite or any triangle flipped against the template."""

@@ -1,7 +1,7 @@
 # @package _global_
 # Best synthetic-only recipe for real caricatures on a 2-core CPU machine (budget 2 hours,
-# data generation included; 81 minutes measured, real dev set 11.4 % NME iod at crop 1.2:
-# docs/sim2real.md): the synth-3 world, 12,000 samples
+# data generation included; 84 minutes measured, real dev set 10.9 % NME iod at crop 1.2:
+# docs/sim2real.md): the synth-3 world with caricature proportions, 12,000 samples
 # at 128 px with the real annotators' contour-top convention, an ImageNet-pretrained EfficientNet-Lite0 version of the paper's network with the
 # 2D landmark head and the test-time flip, 5,000 steps of 16 at a constant rate that decays
 # linearly over the last fifth, crops whose scale and centre vary, art-filter re-drawings; the
@@ -20,6 +20,9 @@ data:
     workers: 2
     contour_top: eye_corner  # labels of contour points 0-2 / 14-16 where real annotators put them
                              # (cariface.assets.conventions): 11.6 -> 11.4 % at crop 1.2, 15.8 -> 14.8 % at 1.4
+    exaggeration:          # caricature proportions (cariface.synth.shapes.PROPORTION_WARPS): wide noses and
+      artist: {proportions: 0.8}     # mouths, big eyes, long lower faces and chins: 11.4 -> 10.9 % at crop 1.2
+      augmented: {proportions: 0.5, proportion_scale: 0.5}
   image_size: 128
   batch_size: 16
   num_workers: 1
