@@ -1,7 +1,7 @@
 """Milliseconds per image of prediction, by stage, eager torch vs ONNX Runtime, beside the bare backbone.
 
     .venv/bin/python benchmarks/bench_predict.py [--ckpt CKPT] [--images DIR] [--batches 1 32] [--threads 2]
-                                                 [--threads 1 --clock cpu] [--no-flip] [--no-onnx]
+                                                 [--threads 1 --clock cpu] [--no-flip] [--no-onnx] [--onnx-dtype float64]
 
 Stages, per image: decode (read the file), detect (dlib HOG), crop (warp + normalise),
 network + solve (eager: encoder, decoder, sparse mesh solve, contour rule, projection;
@@ -89,6 +89,8 @@ def main(argv=None) -> None:
                          "work, where wall-clock times of multi-threaded torch swing many-fold)")
     ap.add_argument("--no-flip", action="store_true", help="turn the checkpoint's test-time flip off")
     ap.add_argument("--no-onnx", action="store_true", help="leave out the ONNX Runtime row (no export)")
+    ap.add_argument("--onnx-dtype", choices=("float32", "float64"), default="float32",
+                    help="dtype of the exported graph's constant solve rows (cariface.export.export_onnx)")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     if args.clock == "cpu":
@@ -120,7 +122,8 @@ def main(argv=None) -> None:
     x_all = torch.stack(crops)
     with tempfile.TemporaryDirectory() as tmp:
         ort = None if args.no_onnx else OnnxLandmarks(
-            export_onnx(_timed_checkpoint(args, pred.model, Path(tmp)), Path(tmp) / "m.onnx"), threads=args.threads)
+            export_onnx(_timed_checkpoint(args, pred.model, Path(tmp)), Path(tmp) / "m.onnx", dtype=args.onnx_dtype),
+            threads=args.threads)
         p0 = pred.predict_batch(rgbs[:1])[0]
         rows["files (txt, 2 obj, json, overlay)"] = _time(lambda: p0.save(tmp, "bench", rgbs[0]), args.repeats)
         print(f"{'stage':38s} " + " ".join(f"{'batch ' + str(b):>12s}" for b in args.batches) + "   (ms per image)")

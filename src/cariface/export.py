@@ -22,16 +22,25 @@ from omegaconf import DictConfig
 log = logging.getLogger("cariface.export")
 
 
-def export_onnx(ckpt_path: str | Path, out: str | Path, opset: int = 17) -> Path:
+ROW_DTYPES = {"float32": torch.float32, "float64": torch.float64}
+
+
+def export_onnx(ckpt_path: str | Path, out: str | Path, opset: int = 17, dtype: str = "float32") -> Path:
     """Write the landmark graph of a checkpoint as ONNX (atomically).
 
     Args:
         ckpt_path: training checkpoint.
         out: the .onnx file.
         opset: ONNX operator set.
+        dtype: of the constant solve rows and their product, "float32" or "float64".
+            ONNX Runtime has no fast double matrix product: at batch 1 the float64 product
+            took about three quarters of the graph's time (docs/benchmarks.md), and float32
+            keeps the sub-mesh within about 1e-5 crop px of it.
     Returns:
         the path written.
     """
+    if dtype not in ROW_DTYPES:
+        raise ValueError(f"dtype must be one of {sorted(ROW_DTYPES)}, got {dtype!r}")
     import onnx
 
     from cariface.model.input_spec import INPUT_KEY, InputSpec
@@ -40,9 +49,13 @@ def export_onnx(ckpt_path: str | Path, out: str | Path, opset: int = 17) -> Path
     from cariface.utils.files import atomic_path
 
     spec = InputSpec.from_checkpoint(load_checkpoint(ckpt_path))
-    graph = LandmarkGraph(load_module(ckpt_path)).eval()
+    graph = LandmarkGraph(load_module(ckpt_path), ROW_DTYPES[dtype]).eval()
     x = torch.zeros(2, 3, spec.image_size, spec.image_size)
     with atomic_path(out) as tmp, torch.no_grad():
+        # one eager pass first fills the decoder's fold cache (ShapeDecoder._folded), so the trace
+        # takes the folded matrix as a float32 constant instead of recording the float64 fold
+        # (whose 52k x 500 double input made the file twice as large)
+        graph(x)
         torch.onnx.export(graph, (x,), str(tmp), input_names=["image"], output_names=["landmarks", "pose", "ids"],
                           dynamic_axes={"image": {0: "batch"}, "landmarks": {0: "batch"}, "pose": {0: "batch"},
                                         "ids": {0: "batch"}}, opset_version=int(opset), dynamo=False)
@@ -99,7 +112,7 @@ def max_landmark_difference(ckpt_path: str | Path, onnx_path: str | Path, x: tor
 
 @hydra.main(config_path="conf", config_name="export", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    path = export_onnx(cfg.ckpt_path, cfg.out, int(cfg.opset))
+    path = export_onnx(cfg.ckpt_path, cfg.out, int(cfg.opset), str(cfg.get("dtype", "float32")))
     if cfg.get("check", True):
         S = OnnxLandmarks(path).spec.image_size
         x = torch.randn(4, 3, S, S, generator=torch.Generator().manual_seed(0))

@@ -55,6 +55,8 @@ def test_onnx_landmarks_match_torch(tiny_ckpt, tmp_path, head, arch):
     np.testing.assert_allclose(onnx_out["pose"], torch_out["pose"].numpy(), atol=1e-4)
     with pytest.raises(ValueError, match="crops"):
         ort(np.zeros((1, 3, 8, 8), np.float32))
+    with pytest.raises(ValueError, match="dtype"):
+        export_onnx(tiny_ckpt, tmp_path / "bad.onnx", dtype="float16")
 
 
 def _rgb(im):
