@@ -30,9 +30,8 @@ meshes, since a few vertices (lips, rim) carry large basis DRs.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import math
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -65,10 +64,10 @@ _CENTRAL = ("nose", "mouth", "chin", "forehead")
 # Caricaturists widen noses and mouths, enlarge eyes and lengthen the lower face
 # and chin well beyond what the face model's identity space spans, and the DR's
 # region stretches hardly move the landmark ratios (the solve spreads a local
-# stretch over the whole face). The ranges were set so the landmark ratios of the
-# generated faces (nose, mouth and eye width, face height and jaw width over the
-# inter-ocular distance) cover those of real caricatures (docs/sim2real.md,
-# "Proportions"); the dev set was a check of ranges only.
+# stretch over the whole face). The ranges were widened until the landmark ratios of
+# the generated faces (nose, mouth and eye width, face height and jaw width over the
+# inter-ocular distance) came near the spread of real caricatures (docs/sim2real.md,
+# "Caricature proportions"); the dev set was a check of ranges only.
 PROPORTION_WARPS: dict[str, tuple[float, float]] = {
     "nose_width": (0.0, 1.0),    # x about the nose's midline, lower nose
     "mouth_width": (-0.1, 0.7),  # x about the mouth's centre, mouth region
