@@ -1,9 +1,10 @@
 """Synthetic-world throughput: samples per second at 224 px, 1 and 2 workers, and per-stage costs.
 
-    python benchmarks/bench_synth.py [--num 768] [--size 224] [--compare-v2]
+    python benchmarks/bench_synth.py [--num 768] [--size 224] [--compare-v2] [--compare-proportions]
 
 ``--compare-v2`` also runs the 2-worker steady rate with synth-2's knobs (no ears,
-narrow hair, closed mouths) in the same session and prints the ratio.
+narrow hair, closed mouths) in the same session and prints the ratio;
+``--compare-proportions`` the same with the ``transfer`` recipe's caricature proportions.
 
 Prints the rate of ``generate_dataset`` end to end (worker start-up included)
 and its steady rate (first and last chunk left out), its ratio to the goal of 100 samples/s on 2
@@ -86,6 +87,11 @@ SYNTH2_KNOBS = {
 }
 """synth-3 settings that reproduce synth-2's samples."""
 
+PROPORTION_KNOBS = {
+    "exaggeration": {"artist": {"proportions": 0.8}, "augmented": {"proportions": 0.5, "proportion_scale": 0.5}},
+}
+"""The caricature proportions of conf/experiment/transfer.yaml."""
+
 
 def end_to_end(num: int, size: int, workers: int, extra: dict | None = None) -> tuple[float, float]:
     """(samples/s including start-up, steady samples/s).
@@ -116,6 +122,8 @@ def main() -> None:
     ap.add_argument("--size", type=int, default=224)
     ap.add_argument("--skip-stages", action="store_true")
     ap.add_argument("--compare-v2", action="store_true", help="also time synth-2's knobs (2 workers)")
+    ap.add_argument("--compare-proportions", action="store_true",
+                    help="also time the transfer recipe's caricature proportions (2 workers)")
     a = ap.parse_args()
     warnings.filterwarnings("ignore")
     if not a.skip_stages:
@@ -135,6 +143,10 @@ def main() -> None:
     if a.compare_v2:
         r, s = end_to_end(a.num, a.size, 2, SYNTH2_KNOBS)
         print(f"synth-2 knobs, workers=2: {s:6.1f} samples/s steady; synth-3 / synth-2: {rates[2] / s:.2f}")
+    if a.compare_proportions:
+        r, s = end_to_end(a.num, a.size, 2, PROPORTION_KNOBS)
+        print(f"with caricature proportions, workers=2: {s:6.1f} samples/s steady; vs without: {s / rates[2]:.2f}; "
+              f"vs goal: {s / GOAL:.2f}")
 
 
 if __name__ == "__main__":
