@@ -87,10 +87,6 @@ SYNTH2_KNOBS = {
 }
 """synth-3 settings that reproduce synth-2's samples."""
 
-PROPORTION_KNOBS = {
-    "exaggeration": {"artist": {"proportions": 0.8}, "augmented": {"proportions": 0.5, "proportion_scale": 0.5}},
-}
-"""The caricature proportions of conf/experiment/transfer.yaml."""
 
 
 def end_to_end(num: int, size: int, workers: int, extra: dict | None = None) -> tuple[float, float]:
@@ -144,7 +140,10 @@ def main() -> None:
         r, s = end_to_end(a.num, a.size, 2, SYNTH2_KNOBS)
         print(f"synth-2 knobs, workers=2: {s:6.1f} samples/s steady; synth-3 / synth-2: {rates[2] / s:.2f}")
     if a.compare_proportions:
-        r, s = end_to_end(a.num, a.size, 2, PROPORTION_KNOBS)
+        from cariface.synth.world import experiment_settings
+
+        knobs = {"exaggeration": experiment_settings("transfer")["exaggeration"]}  # the recipe's proportions
+        r, s = end_to_end(a.num, a.size, 2, knobs)
         print(f"with caricature proportions, workers=2: {s:6.1f} samples/s steady; vs without: {s / rates[2]:.2f}; "
               f"vs goal: {s / GOAL:.2f}")
 

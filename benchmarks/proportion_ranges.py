@@ -61,17 +61,9 @@ def summary(shapes: list[np.ndarray]) -> dict[str, tuple[float, float, float]]:
 
 def synthetic_shapes(num: int, experiment: str | None, proportions: float | None) -> list[np.ndarray]:
     from cariface.synth.dataset import generate_dataset
+    from cariface.synth.world import experiment_settings
 
-    settings: dict = {}
-    if experiment:
-        from omegaconf import OmegaConf
-
-        import cariface
-
-        cfg = OmegaConf.load(Path(cariface.__file__).parent / "conf" / "experiment" / f"{experiment}.yaml")
-        settings = OmegaConf.to_container(cfg.data.synthetic)
-        for k in ("num_samples", "seed", "workers"):
-            settings.pop(k, None)
+    settings = experiment_settings(experiment) if experiment else {}
     if proportions is not None:
         ex = settings.setdefault("exaggeration", {})
         for dom in ("artist", "augmented"):

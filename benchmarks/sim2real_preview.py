@@ -29,7 +29,7 @@ def tile(img: np.ndarray, size: int) -> np.ndarray:
 
 
 def main() -> None:
-    from cariface.synth.world import SynthWorld, merge_settings
+    from cariface.synth.world import SynthWorld, experiment_settings, merge_settings
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", default="docs/img/sim2real_preview.png")
@@ -37,16 +37,7 @@ def main() -> None:
     ap.add_argument("--size", type=int, default=160)
     ap.add_argument("--experiment", default=None, help="an experiment config whose data.synthetic world to draw")
     a = ap.parse_args()
-    settings = {}
-    if a.experiment:
-        from omegaconf import OmegaConf
-
-        import cariface
-
-        cfg = OmegaConf.load(Path(cariface.__file__).parent / "conf" / "experiment" / f"{a.experiment}.yaml")
-        settings = OmegaConf.to_container(cfg.data.synthetic)
-        for k in ("num_samples", "seed", "workers"):
-            settings.pop(k, None)
+    settings = experiment_settings(a.experiment) if a.experiment else {}
     settings["image_size"] = a.size
     syn = [s.image for s in SynthWorld(merge_settings(settings), 0).make(list(range(12)))]
     files = sorted(a.real.glob("*.jpg"), key=lambda p: int(p.stem) if p.stem.isdigit() else 0)[:6]

@@ -125,3 +125,17 @@ def test_demo_uses_the_transfer_world_and_augmentation_at_a_smaller_budget(tmp_p
     assert lr_factor(total // 2, total, node["kind"], node["warmup_steps"], node["final_ratio"], node["decay_from"]) == 1.0
     assert lr_factor(total - 1, total, node["kind"], node["warmup_steps"], node["final_ratio"],
                      node["decay_from"]) == pytest.approx(node["final_ratio"])
+
+
+def test_experiment_settings_reads_a_recipes_world(tmp_path):
+    from omegaconf import OmegaConf
+
+    from cariface.synth.world import experiment_settings, merge_settings
+
+    transfer = compose_cfg(["+experiment=transfer"], tmp_path)
+    got = experiment_settings("transfer")
+    assert got["exaggeration"] == OmegaConf.to_container(transfer.data.synthetic.exaggeration)
+    assert not {"num_samples", "seed", "workers"} & set(got)
+    assert merge_settings(got)["contour_top"] == "eye_corner"
+    with pytest.raises(FileNotFoundError, match="no_such_recipe"):
+        experiment_settings("no_such_recipe")

@@ -108,6 +108,25 @@ def merge_settings(overrides: dict | None) -> dict:
     return out
 
 
+def experiment_settings(name: str) -> dict:
+    """The world overrides an experiment config sets (``conf/experiment/NAME.yaml``'s
+    ``data.synthetic``), without the sample count, seed and worker count, for
+    :func:`merge_settings` (previews and benchmarks of a recipe's world)."""
+    from omegaconf import OmegaConf
+
+    path = Path(__file__).resolve().parents[1] / "conf" / "experiment" / f"{name}.yaml"
+    if not path.is_file():
+        raise FileNotFoundError(f"no experiment config {path}")
+    cfg = OmegaConf.load(path)
+    node = OmegaConf.select(cfg, "data.synthetic")
+    if node is None:
+        raise ValueError(f"{path} sets no data.synthetic world")
+    out = OmegaConf.to_container(node)
+    for k in ("num_samples", "seed", "workers"):
+        out.pop(k, None)
+    return out
+
+
 def _validate(s: dict) -> None:
     if s["contour_top"] not in CONTOUR_TOPS:
         raise ValueError(f"contour_top must be one of {CONTOUR_TOPS}, got {s['contour_top']!r}")
