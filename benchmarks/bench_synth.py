@@ -88,7 +88,6 @@ SYNTH2_KNOBS = {
 """synth-3 settings that reproduce synth-2's samples."""
 
 
-
 def end_to_end(num: int, size: int, workers: int, extra: dict | None = None) -> tuple[float, float]:
     """(samples/s including start-up, steady samples/s).
 

@@ -7,7 +7,8 @@ Generates ``--num`` samples (64 px; the labels do not depend on the image size) 
 the default world or of an experiment's ``data.synthetic`` world, keeps the faces
 whose nose tip sits near the middle of the contour (nearly frontal, like the real
 faces kept), and prints median and 5th / 95th percentiles of feature sizes over the
-inter-ocular distance (outer eye corners), after turning the eye line level.
+inter-ocular distance (outer eye corners), in the eye-corner frame of
+``label_convention.py`` (eye line level).
 ``--proportions P`` overrides the caricature-proportions probability of both domains
 (0: synth-3's faces). The real folder is only read for this printout: it is the
 check of ranges docs/sim2real.md describes, never an input of the generator.
@@ -16,10 +17,14 @@ check of ranges docs/sim2real.md describes, never an input of the generator.
 from __future__ import annotations
 
 import argparse
+import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from label_convention import eye_frame  # noqa: E402  (the sibling script's frame)
 
 RATIOS = {
     "nose width (31-35)": lambda p: p[35, 0] - p[31, 0],
@@ -32,31 +37,21 @@ RATIOS = {
 FRONTAL = 0.08  # |nose tip offset from the contour's middle| / contour width
 
 
-def levelled(lm: np.ndarray) -> np.ndarray:
-    """(68, 2) px -> (68, 2) in inter-ocular units, eye line level, origin at the nose bridge (27)."""
-    lm = np.asarray(lm, dtype=np.float64)[:, :2]
-    d = lm[45] - lm[36]
-    a = -np.arctan2(d[1], d[0])
-    R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
-    return (lm - lm[27]) @ R.T / np.linalg.norm(d)
-
-
 def frontal(p: np.ndarray) -> bool:
     width = max(np.linalg.norm(p[0] - p[16]), 1e-9)
     return abs(p[30, 0] - (p[0, 0] + p[16, 0]) / 2) / width < FRONTAL
 
 
-def summary(shapes: list[np.ndarray]) -> dict[str, tuple[float, float, float]]:
-    """name -> (median, 5th, 95th percentile) over the nearly frontal shapes."""
-    kept = [p for p in map(levelled, shapes) if frontal(p)]
+def summary(shapes: list[np.ndarray]) -> tuple[dict[str, tuple[float, float, float]], str]:
+    """(name -> (median, 5th, 95th percentile) over the nearly frontal shapes, "KEPT of ALL")."""
+    kept = [p for p in (eye_frame(np.asarray(s, dtype=np.float64)[:, :2]) for s in shapes) if frontal(p)]
     if not kept:
         raise ValueError("no nearly frontal face among the shapes")
     out = {}
     for name, f in RATIOS.items():
         v = np.array([f(p) for p in kept])
         out[name] = (float(np.median(v)), float(np.percentile(v, 5)), float(np.percentile(v, 95)))
-    out["faces kept"] = (len(kept), len(shapes), 0.0)
-    return out
+    return out, f"{len(kept)} of {len(shapes)}"
 
 
 def synthetic_shapes(num: int, experiment: str | None, proportions: float | None) -> list[np.ndarray]:
@@ -89,9 +84,8 @@ def main() -> None:
     cols["synthetic"] = summary(synthetic_shapes(a.num, a.experiment, a.proportions))
     print(f"{'ratio over the inter-ocular distance':36s} " + " ".join(f"{c:>26s}" for c in cols))
     for name in RATIOS:
-        print(f"{name:36s} " + " ".join(f"{'%.2f [%.2f, %.2f]' % col[name]:>26s}" for col in cols.values()))
-    print(f"{'nearly frontal faces kept':36s} " + " ".join(
-        f"{'%d of %d' % col['faces kept'][:2]:>26s}" for col in cols.values()))
+        print(f"{name:36s} " + " ".join(f"{'%.2f [%.2f, %.2f]' % col[0][name]:>26s}" for col in cols.values()))
+    print(f"{'nearly frontal faces kept':36s} " + " ".join(f"{col[1]:>26s}" for col in cols.values()))
 
 
 if __name__ == "__main__":
