@@ -400,9 +400,16 @@ def _ellipsoid_points(centre, axes, n: int = 12) -> np.ndarray:
 HEAD_V2 = {"hair_volume": [1.0, 1.15], "hair_height": [0.9, 1.1], "ears": 0.0, "ear_size": [0.7, 1.0]}
 """synth-2's head extras (the knobs of ``settings["head"]``); synth-3's default mix is in world.DEFAULT_SETTINGS."""
 
+BODY_V3 = {"neck_length": [0.45, 0.7], "shoulder_width": [1.0, 1.4], "collar": 0.0, "suit": 0.0}
+"""synth-2/3's neck and shoulders (the knobs of ``settings["body"]``): a long neck, shoulders in one random colour."""
+
+_SUITS = ((28, 30, 38), (40, 42, 48), (52, 40, 32), (30, 36, 58), (70, 70, 74), (18, 18, 20))
+_SHIRTS = ((238, 238, 236), (225, 232, 245), (245, 240, 225), (200, 215, 235))
+
 
 def head_extras(img: np.ndarray, rng: np.random.Generator, vertices: np.ndarray, pose: np.ndarray,
-                look: Look, name: str, rotation: np.ndarray | None = None, head: dict | None = None) -> None:
+                look: Look, name: str, rotation: np.ndarray | None = None, head: dict | None = None,
+                body: dict | None = None) -> None:
     """Paint, behind the face, a hair mass, shoulders, a neck and ears, in place.
 
     They are ellipsoids and a cylinder placed around the canonical mesh and
@@ -415,6 +422,15 @@ def head_extras(img: np.ndarray, rng: np.random.Generator, vertices: np.ndarray,
     height; ``ears`` probability of a pair of ears; ``ear_size`` (lo, hi) relative ear size.
     No random number is drawn for a knob that is off (``ears: 0``), so synth-2
     samples are reproduced with :data:`HEAD_V2`.
+
+    ``body`` (knobs, default :data:`BODY_V3`): ``neck_length`` (lo, hi) the shoulder line's
+    drop below the mesh's lowest point / the face height (negative: above it, hidden behind
+    the jaw, as on big caricature heads); ``shoulder_width`` (lo, hi) the
+    shoulders' half-width / the face width; ``collar`` probability of an open shirt collar
+    (a light V under the neck, a tie in half of them); ``suit`` probability that the clothes
+    are a dark suit colour instead of a random one. Real caricatures are big heads on short
+    necks and dressed shoulders, so the clothes' edge sits right under the chin. The new
+    knobs' draws come after synth-3's and only when they are on.
 
     Args:
         img: (H, W, 3) uint8 background, modified in place.
@@ -450,15 +466,31 @@ def head_extras(img: np.ndarray, rng: np.random.Generator, vertices: np.ndarray,
         draw(_ellipsoid_points(c, (0.5 * w * rng.uniform(*hd["hair_volume"]), 0.45 * h * rng.uniform(*hd["hair_height"]),
                                    0.6 * d)),
              tuple(float(x) for x in look.hair))
+    bd = {**BODY_V3, **(body or {})}
     if rng.uniform() < 0.85:
         cloth = tuple(float(x) for x in rng.uniform(0, 255, 3))
-        y_sh = lo[1] - rng.uniform(0.45, 0.7) * h
-        draw(_ellipsoid_points((0.0, y_sh - 0.3 * h, zc), (w * rng.uniform(1.0, 1.4), 0.4 * h, 0.45 * d)), cloth)
+        y_sh = lo[1] - rng.uniform(*bd["neck_length"]) * h
+        shoulders = _ellipsoid_points((0.0, y_sh - 0.3 * h, zc), (w * rng.uniform(*bd["shoulder_width"]), 0.4 * h, 0.45 * d))
         r = 0.5 * w * rng.uniform(0.45, 0.65)
+        collar = float(bd["collar"]) > 0 and rng.uniform() < float(bd["collar"])
+        if float(bd["suit"]) > 0 and rng.uniform() < float(bd["suit"]):
+            cloth = tuple(float(x) for x in _SUITS[int(rng.integers(len(_SUITS)))])
+        draw(shoulders, cloth)
+        zf = zc + 0.5 * d  # in front of the neck, so the V turns with the body
+        if collar:
+            shirt = tuple(float(x) for x in _SHIRTS[int(rng.integers(len(_SHIRTS)))])
+            depth = rng.uniform(0.25, 0.5) * h
+            v = np.array([[-1.3 * r, y_sh + 0.05 * h, zf], [1.3 * r, y_sh + 0.05 * h, zf], [0.0, y_sh - depth, zf]])
+            draw(v, shirt)
         ang = np.linspace(0, 2 * np.pi, 16, endpoint=False)
         ring = np.stack([r * np.cos(ang), np.zeros_like(ang), 0.8 * r * np.sin(ang)], 1) + np.array([0.0, 0.0, zc])
         neck = np.concatenate([ring + np.array([0.0, lo[1] + 0.3 * h, 0.0]), ring + np.array([0.0, y_sh, 0.0])])
         draw(neck, tuple(float(x) * 0.72 for x in look.skin))
+        if collar and rng.uniform() < 0.5:
+            t = 0.22 * r
+            tie = np.array([[-t, y_sh, zf], [t, y_sh, zf], [1.6 * t, y_sh - 0.9 * depth, zf], [0.0, y_sh - depth, zf],
+                            [-1.6 * t, y_sh - 0.9 * depth, zf]])
+            draw(tie, tuple(float(x) for x in rng.uniform(0, 200, 3)))
     if float(hd["ears"]) > 0 and rng.uniform() < float(hd["ears"]):
         k = rng.uniform(*hd["ear_size"])
         y_ear = lo[1] + rng.uniform(0.42, 0.52) * h  # between the eye line and the nose base

@@ -26,7 +26,7 @@ from cariface.utils.files import cache_root
 from cariface.assets.conventions import CONTOUR_TOPS, with_contour_top
 
 from .labels import extend_candidates, landmark_labels
-from .looks import LOOKS, PaintLayout, background, finish, head_extras, paint_map, sample_look, sample_shading
+from .looks import BODY_V3, LOOKS, PaintLayout, background, finish, head_extras, paint_map, sample_look, sample_shading
 from .render import RenderMesh, get_renderer
 from .shapes import DOMAINS, ShapeSampler, exaggeration_from_dict
 
@@ -66,13 +66,15 @@ DEFAULT_SETTINGS: dict = {
     "exaggeration": {"artist": {}, "augmented": {}},
     # synth-3's mix; synth-2 was looks.HEAD_V2 (hair 1.0-1.15, no ears)
     "head": {"hair_volume": [1.1, 1.5], "hair_height": [1.0, 1.25], "ears": 0.7, "ear_size": [0.7, 1.1]},
+    # neck and clothes (looks.BODY_V3 is synth-3's; experiments set shorter necks, collars and suits)
+    "body": dict(BODY_V3),
 }
 IMAGE_FORMATS = ("jpg", "png")
 # settings that change no sample (excluded from the cache key)
 RUNTIME_KEYS = ("workers", "basis_cache")
 # settings added after a generator version, left out of the cache key at their default so
 # the sets made before them keep their keys
-LATE_DEFAULTS = {"contour_top": "template"}
+LATE_DEFAULTS = {"contour_top": "template", "body": dict(BODY_V3)}
 def default_cache_root() -> Path:
     """Where synthetic sets are cached: ``cache_root()/synth`` (see :mod:`cariface.utils.files`)."""
     return cache_root() / "synth"
@@ -141,6 +143,14 @@ def _validate(s: dict) -> None:
         raise ValueError(f"jpeg_quality must be 1-100 and png_compression 0-9, got {s['jpeg_quality']!r}, {s['png_compression']!r}")
     if int(s["batch_size"]) < 1 or int(s["workers"]) < 1:
         raise ValueError(f"batch_size and workers must be >= 1, got {s['batch_size']!r}, {s['workers']!r}")
+    body = s["body"]
+    for k, least in (("neck_length", -0.5), ("shoulder_width", 0.0)):
+        r = body[k]
+        if len(r) != 2 or not least <= float(r[0]) <= float(r[1]):
+            raise ValueError(f"body.{k} must be [lo, hi] with {least} <= lo <= hi, got {r!r}")
+    for k in ("collar", "suit"):
+        if not 0.0 <= float(body[k]) <= 1.0:
+            raise ValueError(f"body.{k} is a probability in [0, 1], got {body[k]!r}")
     for dom in DOMAINS:
         mix = s["looks"].get(dom)
         if not mix or any(k not in LOOKS for k in mix) or sum(mix.values()) <= 0:
@@ -325,7 +335,7 @@ class SynthWorld:
         shading = sample_shading(rng_look, look_name)
         pix, depth, _ = camera.project_points(ext, pose, R)
         bg = background(rng_look, (size, size), look_name)
-        head_extras(bg, rng_look, verts, pose, look, look_name, R, self.settings["head"])
+        head_extras(bg, rng_look, verts, pose, look, look_name, R, self.settings["head"], self.settings["body"])
         color, aux = get_renderer().draw(self.mesh, pix, depth, normals @ R.T, self.uv, paint, shading, (size, size),
                                          aux=look_name != "photo")
         image = finish(color, aux, bg, look, rng_look)
