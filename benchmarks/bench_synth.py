@@ -1,10 +1,11 @@
 """Synthetic-world throughput: samples per second at 224 px, 1 and 2 workers, and per-stage costs.
 
-    python benchmarks/bench_synth.py [--num 768] [--size 224] [--compare-v2] [--compare-proportions]
+    python benchmarks/bench_synth.py [--num 768] [--size 224] [--compare-v2] [--compare-proportions] [--compare-body]
 
 ``--compare-v2`` also runs the 2-worker steady rate with synth-2's knobs (no ears,
 narrow hair, closed mouths) in the same session and prints the ratio;
-``--compare-proportions`` the same with the ``transfer`` recipe's caricature proportions.
+``--compare-proportions`` the same with the ``transfer`` recipe's caricature proportions,
+``--compare-body`` with its necks and clothes (``data.synthetic.body``).
 
 Prints the rate of ``generate_dataset`` end to end (worker start-up included)
 and its steady rate (first and last chunk left out), its ratio to the goal of 100 samples/s on 2
@@ -119,6 +120,8 @@ def main() -> None:
     ap.add_argument("--compare-v2", action="store_true", help="also time synth-2's knobs (2 workers)")
     ap.add_argument("--compare-proportions", action="store_true",
                     help="also time the transfer recipe's caricature proportions (2 workers)")
+    ap.add_argument("--compare-body", action="store_true",
+                    help="also time the transfer recipe's necks and clothes (2 workers)")
     a = ap.parse_args()
     warnings.filterwarnings("ignore")
     if not a.skip_stages:
@@ -144,6 +147,13 @@ def main() -> None:
         knobs = {"exaggeration": experiment_settings("transfer")["exaggeration"]}  # the recipe's proportions
         r, s = end_to_end(a.num, a.size, 2, knobs)
         print(f"with caricature proportions, workers=2: {s:6.1f} samples/s steady; vs without: {s / rates[2]:.2f}; "
+              f"vs goal: {s / GOAL:.2f}")
+    if a.compare_body:
+        from cariface.synth.world import experiment_settings
+
+        knobs = {"body": experiment_settings("transfer")["body"]}
+        r, s = end_to_end(a.num, a.size, 2, knobs)
+        print(f"with the recipe's necks and clothes, workers=2: {s:6.1f} samples/s steady; vs without: {s / rates[2]:.2f}; "
               f"vs goal: {s / GOAL:.2f}")
 
 

@@ -71,3 +71,68 @@ def test_ears_and_wide_hair_paint_outside_the_face(toy_model):
     wide = painted({**HEAD_V2, "hair_volume": [1.6, 1.6]})
     assert ears.sum() > base.sum() and (ears >= base).all()  # ears add paint, remove none
     assert wide.sum() > base.sum()
+
+
+def _posed(toy_model, size=96):
+    from cariface.geometry import camera
+
+    import torch
+
+    verts = np.asarray(toy_model.template.vertices)
+    span = np.ptp(verts[:, :2], axis=0).max()
+    pose = np.array([0.4 * size / span, 0.0, 0.0, 0.0, size / 2, 0.4 * size])
+    return verts, pose, camera.pose_rotation(torch.as_tensor(pose)).numpy()
+
+
+def _extras(toy_model, body, seed=1, size=96):
+    from cariface.synth.looks import HEAD_V2, head_extras, sample_look
+
+    verts, pose, R = _posed(toy_model, size)
+    look = dataclasses.replace(sample_look(np.random.default_rng(0), "painted"), has_hair=False)
+    img = np.zeros((size, size, 3), np.uint8)
+    rng = np.random.default_rng(seed)
+    head_extras(img, rng, verts, pose, look, "painted", R, HEAD_V2, body)
+    return img, rng.uniform()  # the next number tells how many the extras drew
+
+
+def test_body_knobs_off_reproduce_synth3_and_short_necks_raise_the_shoulders(toy_model):
+    from cariface.synth.looks import BODY_V3
+
+    # seed 1 draws the shoulders (p 0.85); the default knobs and no knobs are the same picture and stream
+    base, nxt = _extras(toy_model, None)
+    same, nxt2 = _extras(toy_model, dict(BODY_V3))
+    np.testing.assert_array_equal(base, same)
+    assert nxt == nxt2
+    # a collar and a suit draw more numbers only when they are on
+    dressed, nxt3 = _extras(toy_model, {**BODY_V3, "collar": 1.0, "suit": 1.0})
+    assert nxt3 != nxt
+
+    def top_row(img):  # highest painted row below the face's centre line (image y down)
+        rows = np.flatnonzero(img[48:].any(axis=(1, 2)))
+        return 48 + rows.min()
+
+    long_neck, _ = _extras(toy_model, {**BODY_V3, "neck_length": [0.7, 0.7], "shoulder_width": [1.6, 1.6]})
+    short_neck, _ = _extras(toy_model, {**BODY_V3, "neck_length": [-0.1, -0.1], "shoulder_width": [1.6, 1.6]})
+    cols = slice(0, 20)  # beside the neck: only the shoulders paint there
+    rows_long = np.flatnonzero(long_neck[:, cols].any(axis=(1, 2)))
+    rows_short = np.flatnonzero(short_neck[:, cols].any(axis=(1, 2)))
+    assert rows_short.min() < rows_long.min()
+    # the shirt's V is light and lies under the neck, on the body's midline
+    suit = dressed[:, 40:56].reshape(-1, 3)
+    assert (suit.min(axis=1) > 190).any()
+
+
+def test_body_settings_are_validated_and_leave_old_cache_keys(toy_model):
+    from cariface.synth.dataset import dataset_key
+    from cariface.synth.looks import BODY_V3
+    from cariface.synth.world import merge_settings
+
+    plain = dataset_key({"num_samples": 8}, toy_model)
+    assert dataset_key({"num_samples": 8, "body": dict(BODY_V3)}, toy_model) == plain
+    assert dataset_key({"num_samples": 8, "body": {"collar": 0.5}}, toy_model) != plain
+    with pytest.raises(ValueError, match="body.neck_length"):
+        merge_settings({"body": {"neck_length": [0.5, 0.1]}})
+    with pytest.raises(ValueError, match="body.suit"):
+        merge_settings({"body": {"suit": 1.5}})
+    with pytest.raises(ValueError, match="unknown synth setting"):
+        merge_settings({"body": {"tie": 1.0}})

@@ -101,21 +101,28 @@ def test_demo_uses_the_transfer_world_and_augmentation_at_a_smaller_budget(tmp_p
     transfer = compose_cfg(["+experiment=transfer"], tmp_path)
     for cfg in (demo, transfer):
         assert cfg.data.crop_scale_jitter >= 0.2 and cfg.data.augment.style_p > 0
-        # the world is synth-3's default mix: no synth knob is overridden besides size, count and
-        # (transfer) the contour-top label convention and the caricature proportions
-        assert set(cfg.data.synthetic) <= {"num_samples", "seed", "image_size", "workers", "contour_top", "exaggeration"}
+        # the world is synth-3's default mix: no synth knob is overridden besides size, count, the
+        # clothes and (transfer) the contour-top label convention and the caricature proportions
+        assert set(cfg.data.synthetic) <= {"num_samples", "seed", "image_size", "workers", "contour_top", "exaggeration",
+                                           "body"}
         assert cfg.callbacks.real_transfer.folder and cfg.callbacks.model_checkpoint.monitor == "val/nme_iod"
     assert demo.trainer.max_steps < transfer.trainer.max_steps
     # transfer trains the head's contour on the real annotators' convention; demo keeps the template's
     assert transfer.data.synthetic.contour_top == "eye_corner" and "contour_top" not in demo.data.synthetic
+    from omegaconf import OmegaConf
+
     from cariface.synth.world import merge_settings
-    knobs = {k: v for k, v in transfer.data.synthetic.items() if k not in ("num_samples", "seed")}
+
+    knobs = {k: v for k, v in OmegaConf.to_container(transfer.data.synthetic).items() if k not in ("num_samples", "seed")}
     assert merge_settings(knobs)["contour_top"] == "eye_corner"  # a knob the generator knows
     # transfer draws caricature proportions (docs/sim2real.md); at the demo budget they did not help
     ex = merge_settings(knobs)["exaggeration"]
     assert ex["artist"]["proportions"] > 0 and ex["augmented"]["proportions"] > 0
     assert "exaggeration" not in demo.data.synthetic
     assert demo.data.synthetic.num_samples < transfer.data.synthetic.num_samples
+    # both draw the same short necks and clothes, which the generator knows
+    assert demo.data.synthetic.body == transfer.data.synthetic.body
+    assert merge_settings(knobs)["body"]["collar"] > 0
     # demo keeps the paper's constant rate; transfer decays over its last part (docs/sim2real.md)
     from cariface.model.lr_schedule import check_lr_schedule, lr_factor
     assert check_lr_schedule(demo.model.lr_schedule)["kind"] == "constant"

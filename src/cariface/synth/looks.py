@@ -429,8 +429,9 @@ def head_extras(img: np.ndarray, rng: np.random.Generator, vertices: np.ndarray,
     shoulders' half-width / the face width; ``collar`` probability of an open shirt collar
     (a light V under the neck, a tie in half of them); ``suit`` probability that the clothes
     are a dark suit colour instead of a random one. Real caricatures are big heads on short
-    necks and dressed shoulders, so the clothes' edge sits right under the chin. The new
-    knobs' draws come after synth-3's and only when they are on.
+    necks and dressed shoulders, so the clothes' edge sits right under the chin. The collar
+    and the suit draw random numbers only when they are on, so at :data:`BODY_V3` the
+    stream (and the sample) is synth-3's.
 
     Args:
         img: (H, W, 3) uint8 background, modified in place.

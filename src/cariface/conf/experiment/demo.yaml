@@ -1,6 +1,6 @@
 # @package _global_
 # The README's main job on a 2-core CPU machine in about 15 minutes, from nothing:
-# generates 2,000 synthetic caricatures at 128 px (synth-3 default mix), trains an EfficientNet-Lite0 (ImageNet) version of the
+# generates 2,000 synthetic caricatures at 128 px (synth-3 default mix with clothes), trains an EfficientNet-Lite0 (ImageNet) version of the
 # network with the 2D landmark head for 400 steps (batch 16), tests the checkpoint best on validation (the
 # paper tests its last one; docs/training.md) and prints the test figures beside
 # the mean-shape baseline.  python -m cariface.train +experiment=demo
@@ -17,6 +17,11 @@ data:
     seed: 0
     image_size: 128
     workers: 2
+    body:                  # short necks and clothes, as in `transfer` (docs/sim2real.md: 19.0 -> 18.6 % at crop 1.2)
+      neck_length: [-0.15, 0.3]
+      shoulder_width: [1.0, 1.8]
+      collar: 0.5
+      suit: 0.4
   image_size: 128
   batch_size: 16
   num_workers: 1

@@ -1,7 +1,7 @@
 # @package _global_
 # Best synthetic-only recipe for real caricatures on a 2-core CPU machine (budget 2 hours,
-# data generation included; 84 minutes measured, real dev set 10.9 % NME iod at crop 1.2:
-# docs/sim2real.md): the synth-3 world with caricature proportions, 12,000 samples
+# data generation included; 89 minutes measured, real dev set 10.9 % NME iod at crop 1.2:
+# docs/sim2real.md): the synth-3 world with caricature proportions and clothes, 12,000 samples
 # at 128 px with the real annotators' contour-top convention, an ImageNet-pretrained EfficientNet-Lite0 version of the paper's network with the
 # 2D landmark head and the test-time flip, 5,000 steps of 16 at a constant rate that decays
 # linearly over the last fifth, crops whose scale and centre vary, art-filter re-drawings; the
@@ -23,6 +23,11 @@ data:
     exaggeration:          # caricature proportions (cariface.synth.shapes.PROPORTION_WARPS): wide noses and
       artist: {proportions: 0.8}     # mouths, big eyes, long lower faces and chins: 11.4 -> 10.9 % at crop 1.2
       augmented: {proportions: 0.5, proportion_scale: 0.5}
+    body:                  # short necks, dressed shoulders, shirt collars and dark suits (cariface.synth.looks:
+      neck_length: [-0.15, 0.3]   # the clothes' edge right under the chin, as on real caricatures): 10.9 -> 10.9 %
+      shoulder_width: [1.0, 1.8]  # at crop 1.2, 14.7 -> 14.2 % at 1.4 (docs/sim2real.md)
+      collar: 0.5
+      suit: 0.4
   image_size: 128
   batch_size: 16
   num_workers: 1
