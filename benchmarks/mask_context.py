@@ -22,13 +22,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from cariface.data.crop import square_from_landmarks
 from cariface.data.formats import read_landmarks
 
 
 def mask_image(image: np.ndarray, landmarks: np.ndarray, keep: float, fill: str) -> np.ndarray:
     """(H, W, 3) uint8 copy with the pixels outside the kept square painted flat."""
-    (x0, y0), (x1, y1) = landmarks.min(0), landmarks.max(0)
-    cx, cy, side = (x0 + x1) / 2, (y0 + y1) / 2, keep * max(x1 - x0, y1 - y0)
+    cx, cy, side = square_from_landmarks(landmarks, keep)
     h, w = image.shape[:2]
     r0, r1 = int(max(0, cy - side / 2)), int(min(h, cy + side / 2))
     c0, c1 = int(max(0, cx - side / 2)), int(min(w, cx + side / 2))
