@@ -141,20 +141,16 @@ def main() -> None:
     if a.compare_v2:
         r, s = end_to_end(a.num, a.size, 2, SYNTH2_KNOBS)
         print(f"synth-2 knobs, workers=2: {s:6.1f} samples/s steady; synth-3 / synth-2: {rates[2] / s:.2f}")
-    if a.compare_proportions:
+    # the transfer recipe's knobs, one part at a time: (flag, world key, label)
+    parts = [(a.compare_proportions, "exaggeration", "with caricature proportions"),
+             (a.compare_body, "body", "with the recipe's necks and clothes")]
+    for on, key, label in parts:
+        if not on:
+            continue
         from cariface.synth.world import experiment_settings
 
-        knobs = {"exaggeration": experiment_settings("transfer")["exaggeration"]}  # the recipe's proportions
-        r, s = end_to_end(a.num, a.size, 2, knobs)
-        print(f"with caricature proportions, workers=2: {s:6.1f} samples/s steady; vs without: {s / rates[2]:.2f}; "
-              f"vs goal: {s / GOAL:.2f}")
-    if a.compare_body:
-        from cariface.synth.world import experiment_settings
-
-        knobs = {"body": experiment_settings("transfer")["body"]}
-        r, s = end_to_end(a.num, a.size, 2, knobs)
-        print(f"with the recipe's necks and clothes, workers=2: {s:6.1f} samples/s steady; vs without: {s / rates[2]:.2f}; "
-              f"vs goal: {s / GOAL:.2f}")
+        r, s = end_to_end(a.num, a.size, 2, {key: experiment_settings("transfer")[key]})
+        print(f"{label}, workers=2: {s:6.1f} samples/s steady; vs without: {s / rates[2]:.2f}; vs goal: {s / GOAL:.2f}")
 
 
 if __name__ == "__main__":

@@ -107,10 +107,6 @@ def test_body_knobs_off_reproduce_synth3_and_short_necks_raise_the_shoulders(toy
     dressed, nxt3 = _extras(toy_model, {**BODY_V3, "collar": 1.0, "suit": 1.0})
     assert nxt3 != nxt
 
-    def top_row(img):  # highest painted row below the face's centre line (image y down)
-        rows = np.flatnonzero(img[48:].any(axis=(1, 2)))
-        return 48 + rows.min()
-
     long_neck, _ = _extras(toy_model, {**BODY_V3, "neck_length": [0.7, 0.7], "shoulder_width": [1.6, 1.6]})
     short_neck, _ = _extras(toy_model, {**BODY_V3, "neck_length": [-0.1, -0.1], "shoulder_width": [1.6, 1.6]})
     cols = slice(0, 20)  # beside the neck: only the shoulders paint there
