@@ -1,11 +1,13 @@
 """Synthetic-world throughput: samples per second at 224 px, 1 and 2 workers, and per-stage costs.
 
     python benchmarks/bench_synth.py [--num 768] [--size 224] [--compare-v2] [--compare-proportions] [--compare-body]
+                                       [--compare-forehead]
 
 ``--compare-v2`` also runs the 2-worker steady rate with synth-2's knobs (no ears,
 narrow hair, closed mouths) in the same session and prints the ratio;
 ``--compare-proportions`` the same with the ``transfer`` recipe's caricature proportions,
-``--compare-body`` with its necks and clothes (``data.synthetic.body``).
+``--compare-body`` with its necks and clothes (``data.synthetic.body``),
+``--compare-forehead`` with skin foreheads on 70 % of the heads (``head.forehead: 0.7``).
 
 Prints the rate of ``generate_dataset`` end to end (worker start-up included)
 and its steady rate (first and last chunk left out), its ratio to the goal of 100 samples/s on 2
@@ -122,6 +124,8 @@ def main() -> None:
                     help="also time the transfer recipe's caricature proportions (2 workers)")
     ap.add_argument("--compare-body", action="store_true",
                     help="also time the transfer recipe's necks and clothes (2 workers)")
+    ap.add_argument("--compare-forehead", action="store_true",
+                    help="also time skin foreheads on 70 %% of the heads (2 workers)")
     a = ap.parse_args()
     warnings.filterwarnings("ignore")
     if not a.skip_stages:
@@ -141,15 +145,18 @@ def main() -> None:
     if a.compare_v2:
         r, s = end_to_end(a.num, a.size, 2, SYNTH2_KNOBS)
         print(f"synth-2 knobs, workers=2: {s:6.1f} samples/s steady; synth-3 / synth-2: {rates[2] / s:.2f}")
-    # the transfer recipe's knobs, one part at a time: (flag, world key, label)
-    parts = [(a.compare_proportions, "exaggeration", "with caricature proportions"),
-             (a.compare_body, "body", "with the recipe's necks and clothes")]
-    for on, key, label in parts:
+    from cariface.synth.world import experiment_settings
+
+    # one part at a time: (flag, world settings, label)
+    parts = [(a.compare_proportions, lambda: {"exaggeration": experiment_settings("transfer")["exaggeration"]},
+              "with caricature proportions"),
+             (a.compare_body, lambda: {"body": experiment_settings("transfer")["body"]},
+              "with the recipe's necks and clothes"),
+             (a.compare_forehead, lambda: {"head": {"forehead": 0.7}}, "with foreheads on 70 % of the heads")]
+    for on, knobs, label in parts:
         if not on:
             continue
-        from cariface.synth.world import experiment_settings
-
-        r, s = end_to_end(a.num, a.size, 2, {key: experiment_settings("transfer")[key]})
+        r, s = end_to_end(a.num, a.size, 2, knobs())
         print(f"{label}, workers=2: {s:6.1f} samples/s steady; vs without: {s / rates[2]:.2f}; vs goal: {s / GOAL:.2f}")
 
 

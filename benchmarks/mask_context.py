@@ -22,6 +22,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from cariface.data.context import mask_outside_square
 from cariface.data.crop import square_from_landmarks
 from cariface.data.formats import read_landmarks
 
@@ -30,19 +31,16 @@ def mask_image(image: np.ndarray, landmarks: np.ndarray, keep: float, fill: str)
     """(H, W, 3) uint8 copy with the pixels outside the kept square painted flat."""
     cx, cy, side = square_from_landmarks(landmarks, keep)
     h, w = image.shape[:2]
-    r0, r1 = int(max(0, cy - side / 2)), int(min(h, cy + side / 2))
-    c0, c1 = int(max(0, cx - side / 2)), int(min(w, cx + side / 2))
+    r0, r1 = int(max(0, np.ceil(cy - side / 2))), int(min(h, np.floor(cy + side / 2) + 1))
+    c0, c1 = int(max(0, np.ceil(cx - side / 2))), int(min(w, np.floor(cx + side / 2) + 1))
     if r1 <= r0 or c1 <= c0:
         raise ValueError(f"the kept square {c0}:{c1} x {r0}:{r1} lies outside the {w} x {h} image")
-    out = image.copy()
-    inside = np.zeros((h, w), bool)
-    inside[r0:r1, c0:c1] = True
     if fill == "grey":
-        out[~inside] = 128
+        colour = (128, 128, 128)
     else:
         ring = np.concatenate([image[r0, c0:c1], image[r1 - 1, c0:c1], image[r0:r1, c0], image[r0:r1, c1 - 1]])
-        out[~inside] = np.median(ring, axis=0)
-    return out
+        colour = tuple(int(v) for v in np.median(ring, axis=0))
+    return mask_outside_square(image, cx, cy, side, colour).copy()
 
 
 def main(argv: list[str] | None = None) -> None:

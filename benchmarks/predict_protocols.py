@@ -13,6 +13,9 @@ except through the box where that is the protocol):
   picture and is scored like the others (counted in "faces found");
 * ``whole image, refine 1``: no detector at all.
 
+``--refine-context K`` paints every refinement crop outside K x the predicted landmark box
+flat (``Predictor(refine_context=K)``, for models trained with ``augment.context_p``).
+
 Prints a markdown table: protocol, faces found, images scored, mean and median NME iod;
 then, per detector, which stage found how many faces and the seconds per image each stage took
 (a chain's stages time themselves; a single detector shows "-").
@@ -35,6 +38,8 @@ def main(argv=None) -> None:
     ap.add_argument("--root", default=str(REPO.parent / "shared/reference/caricature_data_dev"))
     ap.add_argument("--refine", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--detectors", nargs="+", default=["auto", "dlib_hog"])
+    ap.add_argument("--refine-context", type=float, default=None, metavar="K",
+                    help="refinement crops show only K x the predicted landmark box (Predictor.refine_context)")
     ap.add_argument("--per-image", default=None, metavar="CSV",
                     help="also write each image's NME iod and crop side / ground-truth box side per protocol")
     args = ap.parse_args(argv)
@@ -49,7 +54,7 @@ def main(argv=None) -> None:
     gt_boxes = [np.r_[g.min(0), g.max(0)] for g in gts]
     names = [Path(r.image_path).name for r in recs]
     print(f"{len(recs)} labelled images in {args.root} ({len(skipped)} unreadable, left out); checkpoint {args.ckpt}")
-    plain = Predictor.from_checkpoint(args.ckpt, refine_passes=0)
+    plain = Predictor.from_checkpoint(args.ckpt, refine_passes=0, refine_context=args.refine_context)
     rows, stages, per_image = [], {}, {}
     gt_side = np.array([max(b[2] - b[0], b[3] - b[1]) for b in gt_boxes])
 
@@ -65,7 +70,7 @@ def main(argv=None) -> None:
         preds = plain.predict_batch(rgbs, boxes=gt_boxes, refine_passes=r)
         score("gt box" + (" + refine 1" if r else ""), preds, time.perf_counter() - t)
     for d in args.detectors:
-        det = Predictor.from_checkpoint(args.ckpt, detector=d)
+        det = Predictor.from_checkpoint(args.ckpt, detector=d, refine_context=args.refine_context)
         for r in args.refine:
             t = time.perf_counter()
             preds = det.predict_batch(rgbs, refine_passes=r)

@@ -12,7 +12,10 @@ Face finding, per image: given landmarks (crop around them, the training rule), 
 given box (same rule on the box), else the detector's best box mapped to the expected
 landmark box by the detector's calibration, else the whole image (a pre-cropped face;
 ``box_source == "whole_image"``). Then ``refine_passes`` times: re-crop around the
-predicted landmarks and predict again (not for given landmarks).
+predicted landmarks and predict again (not for given landmarks); with ``refine_context``
+the refinement crops show only a square of that many times the predicted landmark box,
+the rest painted flat (:mod:`cariface.data.context`), so hair, bodies and backgrounds
+cannot pull the face off its place.
 
 Everything about the input (crop size, crop scale, border, normalisation) comes from
 the checkpoint (:class:`cariface.model.input_spec.InputSpec`). Loading uses
@@ -28,7 +31,9 @@ import numpy as np
 import torch
 
 from cariface import __version__
-from cariface.data.crop import make_crop, square_from_box, square_from_landmarks, uncrop_landmarks, warp_crop
+from cariface.data.context import mask_outside_landmarks
+from cariface.data.crop import (crop_landmarks, make_crop, square_from_box, square_from_landmarks, uncrop_landmarks,
+                                warp_crop)
 from cariface.data.formats import IMAGE_SUFFIXES, read_image, to_rgb8
 from cariface.data.transforms import to_tensor
 from cariface.detect import make_detector
@@ -80,13 +85,17 @@ class Predictor:
             (a :class:`~cariface.detect.DetectorChain` also records which of its stages found the face).
         refine_passes: re-crops from the predicted landmarks after the first pass (0 by default:
             with the demo checkpoint every pass made the development NME worse, docs/predict.md).
+        refine_context: None (refinement crops as they are) or the kept square / the predicted
+            landmark box's larger side in refinement passes (e.g. 1.1; the model should have been
+            trained with ``augment.context_p`` > 0).
         device: where the network runs.
         checkpoint: path recorded in the JSON output.
         crop_scale: override the checkpoint's crop side / landmark-box side (None: as trained).
     """
 
     def __init__(self, model, spec: InputSpec | None = None, detector=None, refine_passes: int = 0,
-                 device: str | torch.device = "cpu", checkpoint: str | None = None, crop_scale: float | None = None):
+                 device: str | torch.device = "cpu", checkpoint: str | None = None, crop_scale: float | None = None,
+                 refine_context: float | None = None):
         import dataclasses
 
         self.device = torch.device(device)
@@ -101,6 +110,9 @@ class Predictor:
         if int(refine_passes) < 0:
             raise ValueError(f"refine_passes must be >= 0, got {refine_passes}")
         self.refine_passes = int(refine_passes)
+        if refine_context is not None and not (np.isfinite(refine_context) and float(refine_context) > 0):
+            raise ValueError(f"refine_context must be None or a kept-square scale > 0, got {refine_context}")
+        self.refine_context = None if refine_context is None else float(refine_context)
         self.checkpoint = None if checkpoint is None else str(checkpoint)
         self.image_size = int(self.spec.image_size)
         self.faces = self.model.faces.cpu().numpy()
@@ -152,8 +164,12 @@ class Predictor:
             return make_crop((w - 1) / 2, (h - 1) / 2, float(max(h, w)), S), None, "whole_image", info
         return make_crop((w - 1) / 2, (h - 1) / 2, float(max(h, w)), S), None, "whole_image", {}
 
-    def _crop_tensor(self, rgb: np.ndarray, crop: np.ndarray) -> torch.Tensor:
-        return to_tensor(warp_crop(rgb, crop, self.image_size, self.spec.border))
+    def _crop_tensor(self, rgb: np.ndarray, crop: np.ndarray, context: np.ndarray | None = None) -> torch.Tensor:
+        """The crop as network input; ``context`` (N, 2) image-px landmarks: paint outside their square."""
+        img = warp_crop(rgb, crop, self.image_size, self.spec.border)
+        if context is not None and self.refine_context is not None:
+            img = mask_outside_landmarks(img, crop_landmarks(context, crop), self.refine_context)
+        return to_tensor(img)
 
     # ---------------------------------------------------------------- network
     @torch.no_grad()
@@ -173,7 +189,8 @@ class Predictor:
             lm = uncrop_landmarks(net["landmarks"][todo].double().cpu().numpy(), np.stack([crops[i] for i in todo]))
             for j, i in enumerate(todo):
                 crops[i] = make_crop(*square_from_landmarks(lm[j], self.spec.crop_scale), self.image_size)
-            again = self.run_network(torch.stack([self._crop_tensor(images[i], crops[i]) for i in todo]))
+            again = self.run_network(torch.stack([self._crop_tensor(images[i], crops[i], lm[j])
+                                                  for j, i in enumerate(todo)]))
             for key in net:
                 net[key] = net[key].clone()
                 net[key][todo] = again[key]
@@ -188,6 +205,8 @@ class Predictor:
         if self.checkpoint:
             extra["checkpoint"] = self.checkpoint
         extra["input"] = self.spec.to_dict()
+        if passes > 1 and self.refine_context is not None:
+            extra["refine_context"] = self.refine_context
         extra["cariface_version"] = __version__
         return Prediction(
             landmarks=uncrop_landmarks(lm_crop, crop), vertices=verts, pose=pose, crop=np.asarray(crop, float),

@@ -23,7 +23,8 @@ def run(cfg: DictConfig) -> dict:
     from cariface.data.formats import read_image, read_landmarks
 
     pred = Predictor.from_checkpoint(cfg.ckpt_path, device=cfg.get("device", "cpu"),
-                                     detector=cfg.get("detector"), refine_passes=int(cfg.refine_passes))
+                                     detector=cfg.get("detector"), refine_passes=int(cfg.refine_passes),
+                                     refine_context=cfg.get("refine_context"))
     out = Path(cfg.out)
     if cfg.get("box") is not None or cfg.get("landmarks") is not None:
         paths = list_images(cfg.input)

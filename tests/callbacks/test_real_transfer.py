@@ -107,6 +107,22 @@ def test_transfer_scoring_overrides_head_points_and_flip(tmp_path):
         score_checkpoint(plain, folder, head_points="all", **kw)
 
 
+def test_transfer_scoring_with_refinement_starts_from_the_swept_crop(tmp_path):
+    """--refine 0 is the plain path; refinement re-crops with the checkpoint's rule, whatever the first crop's scale."""
+    from cariface.eval.transfer import main, score_checkpoint
+    from tests.api.conftest import tiny_checkpoint
+
+    folder = _real_folder(tmp_path / "real", 2)
+    ckpt = tiny_checkpoint(tmp_path / "t.ckpt", steps=1)
+    kw = dict(scales=(1.0, 1.4))
+    base = score_checkpoint(ckpt, folder, **kw)["pred"]
+    once = score_checkpoint(ckpt, folder, refine_passes=1, **kw)["pred"]
+    ctx = score_checkpoint(ckpt, folder, refine_passes=1, refine_context=1.1, **kw)["pred"]
+    assert once[1.0].shape == base[1.0].shape == (2, 68, 2)
+    assert np.abs(once[1.0] - base[1.0]).max() > 1e-3 and np.abs(ctx[1.0] - once[1.0]).max() > 1e-4
+    assert main([str(ckpt), "--folder", str(folder), "--scales", "1.2", "--refine", "1", "--refine-context", "1.1"]) == 0
+
+
 def test_box_ratio_by_hand():
     from cariface.eval.transfer import box_ratio
 

@@ -132,3 +132,60 @@ def test_body_settings_are_validated_and_leave_old_cache_keys(toy_model):
         merge_settings({"body": {"suit": 1.5}})
     with pytest.raises(ValueError, match="unknown synth setting"):
         merge_settings({"body": {"tie": 1.0}})
+
+
+def _head_extras(toy_model, head, has_hair, seed=1, size=96):
+    from cariface.synth.looks import head_extras, sample_look
+
+    verts, pose, R = _posed(toy_model, size)
+    look = dataclasses.replace(sample_look(np.random.default_rng(0), "painted"), has_hair=has_hair)
+    img = np.zeros((size, size, 3), np.uint8)
+    rng = np.random.default_rng(seed)
+    head_extras(img, rng, verts, pose, look, "painted", R, head)
+    return img, rng.uniform(), look
+
+
+def test_forehead_off_reproduces_synth3_and_on_paints_skin_above_the_mesh(toy_model):
+    from cariface.geometry.camera import project_points
+    from cariface.synth.looks import HEAD_LATE, HEAD_V2
+
+    base, nxt, _ = _head_extras(toy_model, HEAD_V2, has_hair=False)
+    same, nxt2, _ = _head_extras(toy_model, {**HEAD_V2, **HEAD_LATE}, has_hair=False)
+    np.testing.assert_array_equal(base, same)
+    assert nxt == nxt2
+
+    tall = {**HEAD_V2, "forehead": 1.0, "forehead_height": [0.3, 0.3], "forehead_width": [0.7, 0.7]}
+    fore, nxt3, look = _head_extras(toy_model, tall, has_hair=False)
+    assert nxt3 != nxt
+    verts, pose, R = _posed(toy_model)
+    pix, _, _ = project_points(verts, pose, R)
+    top, bottom = pix[:, 1].min(), pix[:, 1].max()
+    cx = int(round(pix[:, 0].mean()))
+    column = fore[:, cx]
+    # skin (a shade of the look's skin) reaches about 0.3 face heights above the mesh's top
+    painted = np.flatnonzero(column.any(axis=1))
+    assert painted.min() == pytest.approx(top - 0.3 * (bottom - top), abs=2.0)
+    px = column[int(top) - 3].astype(float)
+    ratio = px / np.maximum(np.asarray(look.skin, float), 1.0)
+    assert 0.6 <= ratio.min() and ratio.max() <= 1.0 and np.ptp(ratio) < 0.05
+
+    # the hair's top rises with the forehead, and the forehead is painted over it
+    hair0, _, _ = _head_extras(toy_model, HEAD_V2, has_hair=True)
+    hair1, _, look = _head_extras(toy_model, tall, has_hair=True)
+    top0, top1 = (np.flatnonzero(im[:, cx].any(axis=1)).min() for im in (hair0, hair1))
+    assert top1 < top0
+    np.testing.assert_array_equal(hair1[top1 + 1, cx], np.asarray(look.hair, np.uint8))  # hair above the skin
+    assert not np.array_equal(hair1[int(top) - 3, cx], np.asarray(look.hair, np.uint8))
+
+
+def test_forehead_settings_are_validated_and_leave_old_cache_keys(toy_model):
+    from cariface.synth.dataset import dataset_key
+    from cariface.synth.world import merge_settings
+
+    plain = dataset_key({"num_samples": 8}, toy_model)
+    assert dataset_key({"num_samples": 8, "head": {"forehead": 0.0, "forehead_height": [0.1, 0.4]}}, toy_model) == plain
+    assert dataset_key({"num_samples": 8, "head": {"forehead": 0.5}}, toy_model) != plain
+    with pytest.raises(ValueError, match="head.forehead_height"):
+        merge_settings({"head": {"forehead_height": [0.4, 0.1]}})
+    with pytest.raises(ValueError, match="head.forehead is a probability"):
+        merge_settings({"head": {"forehead": -0.1}})

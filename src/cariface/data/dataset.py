@@ -9,6 +9,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from .context import random_context_mask
 from .crop import (MOSTLY_OUTSIDE, border_flag, check_face_in_image, crop_from_landmarks, crop_full_image,
                    crop_landmarks, make_crop, square_from_landmarks)
 from .formats import BadSampleError, SampleRecord, read_image, read_vertices, skip_reason
@@ -175,6 +176,10 @@ class CariDataset(Dataset):
             verts = read_vertices(rec.vertex_path, self.num_vertices or None)
         if opt.flip_prob > 0 and rng.random() < opt.flip_prob:
             crop_img, lm, verts = hflip_sample(crop_img, lm, verts, self.mirror)
+        ctx = opt.augment
+        # drawn last and only when on, so the streams of the other augmentations are unchanged
+        if ctx is not None and ctx.enabled and ctx.context_p > 0 and rng.random() < ctx.context_p:
+            crop_img = random_context_mask(crop_img, lm, rng, ctx.context_keep, ctx.context_shift)
         if verts is None:
             verts_t = torch.zeros(self.num_vertices, 3, dtype=torch.float32)
         else:

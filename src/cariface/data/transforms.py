@@ -56,6 +56,17 @@ class AugmentConfig:
     style_p: float = 0.0  # re-draw the crop with an OpenCV art filter (cariface.data.styles)
     styles: tuple[str, ...] = ()  # names from cariface.data.styles.STYLES; empty: all
     border: str = "replicate"  # replicate | constant | reflect
+    # paint the crop outside a square about the landmarks flat (cariface.data.context), as a
+    # masked refinement pass sees it: probability, the square / the landmark box, centre jitter
+    context_p: float = 0.0
+    context_keep: tuple[float, float] = (1.0, 1.3)
+    context_shift: float = 0.05
+
+    def __post_init__(self):
+        lo, hi = (float(v) for v in self.context_keep)
+        if not (0 <= self.context_p <= 1 and 0 < lo <= hi and 0 <= self.context_shift < 0.5):
+            raise ValueError(f"augment.context_p must be in [0, 1], context_keep (lo, hi) with 0 < lo <= hi and "
+                             f"context_shift in [0, 0.5); got {self.context_p}, {self.context_keep}, {self.context_shift}")
 
     @classmethod
     def from_dict(cls, d: dict | None) -> "AugmentConfig":
@@ -65,7 +76,7 @@ class AugmentConfig:
         unknown = sorted(set(d) - known)
         if unknown:
             raise ValueError(f"unknown augment option(s) {unknown}; expected some of {sorted(known)}")
-        for k in ("blur_sigma", "jpeg_quality", "styles"):
+        for k in ("blur_sigma", "jpeg_quality", "styles", "context_keep"):
             if k in d:
                 d[k] = tuple(d[k])
         return cls(**d)

@@ -128,14 +128,43 @@ def real_figures(pred: np.ndarray, gt: np.ndarray, prefix: str = "real/") -> dic
     return out
 
 
+def refined_predictions(model, spec, real: RealSet, images: list[np.ndarray], refine_passes: int,
+                        refine_context: float | None, batch_size: int = 16) -> np.ndarray:
+    """(N, 68, 2) image-px landmarks after :class:`cariface.api.Predictor`'s refinement passes.
+
+    The first pass sees ``real``'s crops (``crop_scale`` x the ground-truth box, the sweep's
+    variable); the refinements re-crop with the checkpoint's own rule (``spec.crop_scale``)
+    around the predicted landmarks, as for a detector's box. ``images``: (H, W, 3) uint8 RGB
+    originals, in ``real``'s order.
+    """
+    from cariface.api import Predictor
+
+    pred = Predictor(model, spec=spec, refine_passes=refine_passes, refine_context=refine_context,
+                     device=next(model.parameters()).device)
+    # a box scaled by crop_scale / spec.crop_scale about its centre gives real's crop under the spec's rule
+    k = real.crop_scale / float(spec.crop_scale)
+    boxes = []
+    for g in real.gt:
+        b = landmark_box(g)
+        c, half = (b[:2] + b[2:]) / 2, (b[2:] - b[:2]) / 2 * k
+        boxes.append(np.r_[c - half, c + half])
+    out = []
+    for i in range(0, len(images), batch_size):
+        out += [p.landmarks for p in pred.predict_batch(images[i:i + batch_size], boxes[i:i + batch_size])]
+    return np.stack(out) if out else np.zeros((0, 68, 2))
+
+
 def score_checkpoint(ckpt: str | Path, folder: str | Path, scales=(1.0, 1.2, 1.4), device: str = "cpu",
                      max_images: int | None = None, head_points: str | None = None,
-                     flip: bool | None = None) -> dict[str, Any]:
+                     flip: bool | None = None, refine_passes: int = 0,
+                     refine_context: float | None = None) -> dict[str, Any]:
     """Score a checkpoint on a real folder at several crop scales (the Predictor's path).
 
     ``head_points`` ("inner" | "all") overrides which points a model with the landmark
     head takes from it (``model.landmark_head.points``); ``flip`` overrides the test-time
-    flip (``model.eval_flip``). None keeps the checkpoint's setting.
+    flip (``model.eval_flip``). None keeps the checkpoint's setting. ``refine_passes`` and
+    ``refine_context``: the Predictor's refinement after the first crop
+    (:func:`refined_predictions`); the crop scales are then those of the first pass.
 
     Returns:
         {"scales": {scale: {figures}}, "pred": {scale: (N,68,2)}, "gt": (N,68,2), "names": [...],
@@ -143,7 +172,12 @@ def score_checkpoint(ckpt: str | Path, folder: str | Path, scales=(1.0, 1.2, 1.4
     """
     from cariface.model.checkpoint import load_module
 
+    from cariface.model.checkpoint import load_checkpoint
+    from cariface.model.input_spec import InputSpec
+
     model = load_module(ckpt, map_location=device).eval()
+    spec = InputSpec.from_checkpoint(load_checkpoint(ckpt))
+    originals = None
     if head_points is not None:
         from cariface.model.landmark_head import HEAD_POINTS
 
@@ -155,7 +189,15 @@ def score_checkpoint(ckpt: str | Path, folder: str | Path, scales=(1.0, 1.2, 1.4
     res: dict[str, Any] = {"scales": {}, "pred": {}}
     for s in scales:
         real = load_real_set(folder, int(model.hparams.image_size), float(s), max_images)
-        pred = predict_real(model, real)
+        if refine_passes > 0:
+            if originals is None:
+                from cariface.data.formats import read_caricature_data, read_image
+
+                recs = {r.name: r for r in read_caricature_data(folder, "all", on_bad_sample="error")[0]}
+                originals = [read_image(recs[n].image_path) for n in real.names]
+            pred = refined_predictions(model, spec, real, originals, int(refine_passes), refine_context)
+        else:
+            pred = predict_real(model, real)
         res["scales"][float(s)] = real_figures(pred, real.gt, "")
         res["pred"][float(s)] = pred
         res["gt"], res["names"] = real.gt, real.names
@@ -235,13 +277,18 @@ def main(argv: list[str] | None = None) -> int:
                     help="points taken from the landmark head (default: the checkpoint's setting)")
     ap.add_argument("--flip", choices=["on", "off"], default=None,
                     help="test-time flip (model.eval_flip; default: the checkpoint's setting)")
+    ap.add_argument("--refine", type=int, default=0, help="Predictor refinement passes after the first crop")
+    ap.add_argument("--refine-context", type=float, default=None,
+                    help="refinement crops show only this x the predicted landmark box (cariface.data.context)")
     args = ap.parse_args(argv)
     if not Path(args.folder).is_dir():
         raise SystemExit(f"real folder not found: {args.folder}")
     res = score_checkpoint(args.ckpt, args.folder, args.scales, max_images=args.max_images, head_points=args.head_points,
-                           flip=None if args.flip is None else args.flip == "on")
+                           flip=None if args.flip is None else args.flip == "on", refine_passes=args.refine,
+                           refine_context=args.refine_context)
     n = len(res["names"])
-    print(f"{args.ckpt}: {n} real images scored, 0 skipped ({args.folder})")
+    how = f", {args.refine} refinement pass(es), context {args.refine_context}" if args.refine else ""
+    print(f"{args.ckpt}: {n} real images scored, 0 skipped ({args.folder}; first crop from the ground-truth box{how})")
     print(format_table(res))
     print(f"mean-shape baseline (template's frontal landmarks in the ground-truth box): "
           f"{100 * res['baseline_nme_iod']:.1f} % NME iod")

@@ -33,6 +33,7 @@ from cariface.utils.files import atomic_write_bytes
 
 from cariface.assets.conventions import with_contour_top
 
+from .looks import HEAD_LATE
 from .shapes import LATE_EXAGGERATION
 from .world import (GENERATOR_VERSION, LATE_DEFAULTS, RUNTIME_KEYS, SynthWorld, assignment, default_cache_root,
                     merge_settings, resolve_face_model)
@@ -92,6 +93,8 @@ def _settings_record(settings: dict) -> dict:
         out["exaggeration"] = {dom: {k: v for k, v in fields.items()
                                      if not (k in LATE_EXAGGERATION and v == LATE_EXAGGERATION[k])}
                                for dom, fields in out["exaggeration"].items()}
+    if "head" in out:
+        out["head"] = {k: v for k, v in out["head"].items() if not (k in HEAD_LATE and v == HEAD_LATE[k])}
     return out
 
 

@@ -400,6 +400,11 @@ def _ellipsoid_points(centre, axes, n: int = 12) -> np.ndarray:
 HEAD_V2 = {"hair_volume": [1.0, 1.15], "hair_height": [0.9, 1.1], "ears": 0.0, "ear_size": [0.7, 1.0]}
 """synth-2's head extras (the knobs of ``settings["head"]``); synth-3's default mix is in world.DEFAULT_SETTINGS."""
 
+HEAD_LATE = {"forehead": 0.0, "forehead_height": [0.1, 0.4], "forehead_width": [0.6, 0.85]}
+"""Head knobs added after synth-3, off by default: ``forehead`` the probability of skin above the
+mesh's top, ``forehead_height`` (lo, hi) its top above the mesh's top / the face height,
+``forehead_width`` (lo, hi) its half-width / half the face width."""
+
 BODY_V3 = {"neck_length": [0.45, 0.7], "shoulder_width": [1.0, 1.4], "collar": 0.0, "suit": 0.0}
 """synth-2/3's neck and shoulders (the knobs of ``settings["body"]``): a long neck, shoulders in one random colour."""
 
@@ -421,7 +426,10 @@ def head_extras(img: np.ndarray, rng: np.random.Generator, vertices: np.ndarray,
     the hair mass / half the face width; ``hair_height`` (lo, hi) its relative half
     height; ``ears`` probability of a pair of ears; ``ear_size`` (lo, hi) relative ear size.
     No random number is drawn for a knob that is off (``ears: 0``), so synth-2
-    samples are reproduced with :data:`HEAD_V2`.
+    samples are reproduced with :data:`HEAD_V2`. The forehead knobs (:data:`HEAD_LATE`):
+    ``forehead`` probability of a skin-coloured forehead drawn over the hair, from behind
+    the brows to ``forehead_height`` (lo, hi) face heights above the mesh's top, with half-width
+    ``forehead_width`` (lo, hi) x half the face width; the hair's top rises with it.
 
     ``body`` (knobs, default :data:`BODY_V3`): ``neck_length`` (lo, hi) the shoulder line's
     drop below the mesh's lowest point / the face height (negative: above it, hidden behind
@@ -460,13 +468,23 @@ def head_extras(img: np.ndarray, rng: np.random.Generator, vertices: np.ndarray,
         else:
             _poly(img, hull, color)
 
-    hd = {**HEAD_V2, **(head or {})}
+    hd = {**HEAD_V2, **HEAD_LATE, **(head or {})}
     zc = lo[2] + 0.3 * d
+    fore = None  # (height above the mesh top, half-width, shade); drawn first so the hair can make room
+    if float(hd["forehead"]) > 0 and rng.uniform() < float(hd["forehead"]):
+        fore = (rng.uniform(*hd["forehead_height"]) * h, rng.uniform(*hd["forehead_width"]) * 0.5 * w, rng.uniform(0.65, 0.95))
     if look.has_hair and rng.uniform() < 0.8:
-        c = (0.0, hi[1] - rng.uniform(0.3, 0.45) * h, zc)
-        draw(_ellipsoid_points(c, (0.5 * w * rng.uniform(*hd["hair_volume"]), 0.45 * h * rng.uniform(*hd["hair_height"]),
-                                   0.6 * d)),
+        lift = 0.0 if fore is None else fore[0]  # the hair's top rises with the forehead, its sides stay
+        c = (0.0, hi[1] - rng.uniform(0.3, 0.45) * h + 0.5 * lift, zc)
+        draw(_ellipsoid_points(c, (0.5 * w * rng.uniform(*hd["hair_volume"]),
+                                   0.45 * h * rng.uniform(*hd["hair_height"]) + 0.5 * lift, 0.6 * d)),
              tuple(float(x) for x in look.hair))
+    if fore is not None:
+        # skin from behind the brows up to a hairline above the mesh's top: the face mesh's top
+        # edge is then no outline, and heads get the big foreheads real caricatures have
+        top, bottom = hi[1] + fore[0], hi[1] - 0.35 * h
+        c = (0.0, 0.5 * (top + bottom), lo[2] + 0.35 * d)
+        draw(_ellipsoid_points(c, (fore[1], 0.5 * (top - bottom), 0.55 * d)), tuple(float(x) * fore[2] for x in look.skin))
     bd = {**BODY_V3, **(body or {})}
     if rng.uniform() < 0.85:
         cloth = tuple(float(x) for x in rng.uniform(0, 255, 3))

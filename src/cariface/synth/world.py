@@ -26,7 +26,7 @@ from cariface.utils.files import cache_root
 from cariface.assets.conventions import CONTOUR_TOPS, with_contour_top
 
 from .labels import extend_candidates, landmark_labels
-from .looks import BODY_V3, LOOKS, PaintLayout, background, finish, head_extras, paint_map, sample_look, sample_shading
+from .looks import BODY_V3, HEAD_LATE, LOOKS, PaintLayout, background, finish, head_extras, paint_map, sample_look, sample_shading
 from .render import RenderMesh, get_renderer
 from .shapes import DOMAINS, ShapeSampler, exaggeration_from_dict
 
@@ -65,7 +65,8 @@ DEFAULT_SETTINGS: dict = {
     },
     "exaggeration": {"artist": {}, "augmented": {}},
     # synth-3's mix; synth-2 was looks.HEAD_V2 (hair 1.0-1.15, no ears)
-    "head": {"hair_volume": [1.1, 1.5], "hair_height": [1.0, 1.25], "ears": 0.7, "ear_size": [0.7, 1.1]},
+    "head": {"hair_volume": [1.1, 1.5], "hair_height": [1.0, 1.25], "ears": 0.7, "ear_size": [0.7, 1.1],
+             **HEAD_LATE},
     # neck and clothes (looks.BODY_V3 is synth-3's; experiments set shorter necks, collars and suits)
     "body": dict(BODY_V3),
 }
@@ -143,6 +144,13 @@ def _validate(s: dict) -> None:
         raise ValueError(f"jpeg_quality must be 1-100 and png_compression 0-9, got {s['jpeg_quality']!r}, {s['png_compression']!r}")
     if int(s["batch_size"]) < 1 or int(s["workers"]) < 1:
         raise ValueError(f"batch_size and workers must be >= 1, got {s['batch_size']!r}, {s['workers']!r}")
+    head = s["head"]
+    for k, least in (("forehead_height", 0.0), ("forehead_width", 0.0)):
+        r = head[k]
+        if len(r) != 2 or not least <= float(r[0]) <= float(r[1]):
+            raise ValueError(f"head.{k} must be [lo, hi] with {least} <= lo <= hi, got {r!r}")
+    if not 0.0 <= float(head["forehead"]) <= 1.0:
+        raise ValueError(f"head.forehead is a probability in [0, 1], got {head['forehead']!r}")
     body = s["body"]
     for k, least in (("neck_length", -0.5), ("shoulder_width", 0.0)):
         r = body[k]

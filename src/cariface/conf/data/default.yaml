@@ -37,6 +37,9 @@ augment:
   style_p: 0.0             # OpenCV art re-drawing (stylize, pencil, smooth, quantise, ink; cariface.data.styles)
   styles: []               # empty: all
   border: replicate
+  context_p: 0.0           # paint outside a square about the landmarks flat, as a masked refinement pass sees
+  context_keep: [1.0, 1.3] # it (cariface.data.context): probability, square / landmark box, centre jitter
+  context_shift: 0.05      # (fraction of the square's side)
 on_bad_sample: error       # error | skip
 val_fraction: 0.05         # validation carved from train by a hash of the sample name
 test_fraction: 0.2         # (caricature_data only)
