@@ -1,10 +1,10 @@
 # @package _global_
 # Best synthetic-only recipe for real caricatures on a 2-core CPU machine (budget 2 hours,
-# data generation included; 89 minutes measured, real dev set 10.9 % NME iod at crop 1.2:
+# data generation included; 96 minutes measured, real dev set 10.7 % NME iod at crop 1.2:
 # docs/sim2real.md): the synth-3 world with caricature proportions and clothes, 12,000 samples
 # at 128 px with the real annotators' contour-top convention, an ImageNet-pretrained EfficientNet-Lite0 version of the paper's network with the
 # 2D landmark head and the test-time flip, 5,000 steps of 16 at a constant rate that decays
-# linearly over the last fifth, crops whose scale and centre vary, art-filter re-drawings; the
+# linearly over the last fifth, crops whose scale and centre vary, art-filter re-drawings, context masks; the
 # real dev set is logged as real/* at every validation (callbacks.real_transfer).
 #   python -m cariface.train +experiment=transfer
 defaults:
@@ -36,6 +36,9 @@ data:
   augment:
     style_p: 0.3
     rotate: 10.0
+    context_p: 0.3         # 30 % of crops painted flat outside a square about the face (cariface.data.context):
+                           # 10.9 -> 10.7 % at crop 1.2 in one pass, and with predict's refine_passes=1
+                           # refine_context=1.0: 9.6 / 10.2 / 11.5 % at crops 1.0 / 1.2 / 1.4 (docs/sim2real.md)
 model:
   encoder:                 # ImageNet-pretrained EfficientNet-Lite0 (weights fetched and verified on first use;
     arch: efficientnet_lite0   # cariface.assets.backbone); it transferred better than ResNet-18 from scratch
