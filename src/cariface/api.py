@@ -31,10 +31,9 @@ import numpy as np
 import torch
 
 from cariface import __version__
-from cariface.data.context import mask_outside_landmarks
-from cariface.data.crop import (crop_landmarks, make_crop, square_from_box, square_from_landmarks, uncrop_landmarks,
-                                warp_crop)
+from cariface.data.crop import make_crop, square_from_box, square_from_landmarks, uncrop_landmarks, warp_crop
 from cariface.data.formats import IMAGE_SUFFIXES, read_image, to_rgb8
+from cariface.data.inference import refinement_crop
 from cariface.data.transforms import to_tensor
 from cariface.detect import make_detector
 from cariface.model.input_spec import InputSpec
@@ -164,12 +163,8 @@ class Predictor:
             return make_crop((w - 1) / 2, (h - 1) / 2, float(max(h, w)), S), None, "whole_image", info
         return make_crop((w - 1) / 2, (h - 1) / 2, float(max(h, w)), S), None, "whole_image", {}
 
-    def _crop_tensor(self, rgb: np.ndarray, crop: np.ndarray, context: np.ndarray | None = None) -> torch.Tensor:
-        """The crop as network input; ``context`` (N, 2) image-px landmarks: paint outside their square."""
-        img = warp_crop(rgb, crop, self.image_size, self.spec.border)
-        if context is not None and self.refine_context is not None:
-            img = mask_outside_landmarks(img, crop_landmarks(context, crop), self.refine_context)
-        return to_tensor(img)
+    def _crop_tensor(self, rgb: np.ndarray, crop: np.ndarray) -> torch.Tensor:
+        return to_tensor(warp_crop(rgb, crop, self.image_size, self.spec.border))
 
     # ---------------------------------------------------------------- network
     @torch.no_grad()
@@ -187,10 +182,12 @@ class Predictor:
         for p in range(1, max(passes, default=1)):
             todo = [i for i, n in enumerate(passes) if n > p]
             lm = uncrop_landmarks(net["landmarks"][todo].double().cpu().numpy(), np.stack([crops[i] for i in todo]))
+            xs = []
             for j, i in enumerate(todo):
-                crops[i] = make_crop(*square_from_landmarks(lm[j], self.spec.crop_scale), self.image_size)
-            again = self.run_network(torch.stack([self._crop_tensor(images[i], crops[i], lm[j])
-                                                  for j, i in enumerate(todo)]))
+                x, crops[i] = refinement_crop(images[i], lm[j], self.image_size, self.spec.crop_scale,
+                                              self.spec.border, self.refine_context)
+                xs.append(x)
+            again = self.run_network(torch.stack(xs))
             for key in net:
                 net[key] = net[key].clone()
                 net[key][todo] = again[key]

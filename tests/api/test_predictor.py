@@ -183,6 +183,7 @@ def test_top_level_import():
 def test_refinement_with_context_paints_outside_the_predicted_face(predictor, tiny_ckpt):
     from cariface import Predictor
     from cariface.data.crop import crop_landmarks
+    from cariface.data.inference import refinement_crop
 
     img = face_picture(100, 140, seed=1)
     box = np.array([30.0, 20.0, 100.0, 90.0])
@@ -195,13 +196,14 @@ def test_refinement_with_context_paints_outside_the_predicted_face(predictor, ti
     assert np.abs(masked.landmarks - plain.landmarks).max() > 1e-4
     assert masked.info["refine_context"] == 1.0 and "refine_context" not in plain.info
     # the network input is flat (zero) outside the square of the first pass's landmarks, the picture inside
-    x = ctx._crop_tensor(img, masked.crop, once.landmarks)
-    lm = crop_landmarks(once.landmarks, masked.crop)
-    cx, cy, side = square_from_landmarks(lm, 1.0)
+    x, crop = refinement_crop(img, once.landmarks, 32, 1.2, "replicate", 1.0)
+    bare, _ = refinement_crop(img, once.landmarks, 32, 1.2, "replicate", None)
+    np.testing.assert_allclose(crop, masked.crop)
+    cx, cy, side = square_from_landmarks(crop_landmarks(once.landmarks, crop), 1.0)
     yy, xx = np.mgrid[0:32, 0:32]
     kept = torch.from_numpy((np.abs(xx - cx) <= side / 2) & (np.abs(yy - cy) <= side / 2))
     assert 0 < kept.float().mean() < 1
     assert x.abs().amax(0)[~kept].max() < 0.01  # FILL is the ImageNet mean
-    torch.testing.assert_close(x[:, kept], ctx._crop_tensor(img, masked.crop)[:, kept])
+    torch.testing.assert_close(x[:, kept], bare[:, kept])
     with pytest.raises(ValueError, match="refine_context"):
         Predictor.from_checkpoint(tiny_ckpt, refine_context=0.0)

@@ -75,3 +75,26 @@ def _check_region(box_xyxy, crop, shape, what: str, image) -> None:
     if inside < MOSTLY_OUTSIDE:
         log.warning("%s for %s: only %.0f %% of the crop lies inside the image (the rest is border fill)",
                     what, name, 100 * inside)
+
+
+def refinement_crop(rgb: np.ndarray, landmarks: np.ndarray, image_size: int, crop_scale: float,
+                    border: str = "replicate", context: float | None = None) -> tuple[torch.Tensor, np.ndarray]:
+    """The crop of a refinement pass: the training rule around predicted landmarks.
+
+    Args:
+        rgb: (H, W, 3) uint8 original picture.
+        landmarks: (N, 2) the previous pass's landmarks, image px.
+        image_size: crop side S; crop_scale: the crop rule's scale; border: fill outside the image.
+        context: None, or paint outside ``context`` x the landmarks' box flat (:mod:`cariface.data.context`).
+    Returns:
+        ((3, S, S) float32 normalised network input, crop (4,) ``[x0, y0, side, scale]``).
+    """
+    from .context import mask_outside_landmarks
+    from .crop import crop_landmarks, make_crop, square_from_landmarks, warp_crop
+
+    lm = np.asarray(landmarks, dtype=np.float64)
+    crop = make_crop(*square_from_landmarks(lm, crop_scale), int(image_size))
+    img = warp_crop(rgb, crop, int(image_size), border)
+    if context is not None:
+        img = mask_outside_landmarks(img, crop_landmarks(lm, crop), float(context))
+    return to_tensor(img), crop

@@ -130,28 +130,30 @@ def real_figures(pred: np.ndarray, gt: np.ndarray, prefix: str = "real/") -> dic
 
 def refined_predictions(model, spec, real: RealSet, images: list[np.ndarray], refine_passes: int,
                         refine_context: float | None, batch_size: int = 16) -> np.ndarray:
-    """(N, 68, 2) image-px landmarks after :class:`cariface.api.Predictor`'s refinement passes.
+    """(N, 68, 2) image-px landmarks after refinement passes, as :class:`cariface.api.Predictor` runs them.
 
     The first pass sees ``real``'s crops (``crop_scale`` x the ground-truth box, the sweep's
-    variable); the refinements re-crop with the checkpoint's own rule (``spec.crop_scale``)
-    around the predicted landmarks, as for a detector's box. ``images``: (H, W, 3) uint8 RGB
-    originals, in ``real``'s order.
+    variable); each refinement re-crops with the checkpoint's own rule (``spec.crop_scale``)
+    around the predicted landmarks (:func:`cariface.data.inference.refinement_crop`, the
+    Predictor's), as for a detector's box. ``images``: (H, W, 3) uint8 RGB originals, in
+    ``real``'s order.
     """
-    from cariface.api import Predictor
+    import torch
 
-    pred = Predictor(model, spec=spec, refine_passes=refine_passes, refine_context=refine_context,
-                     device=next(model.parameters()).device)
-    # a box scaled by crop_scale / spec.crop_scale about its centre gives real's crop under the spec's rule
-    k = real.crop_scale / float(spec.crop_scale)
-    boxes = []
-    for g in real.gt:
-        b = landmark_box(g)
-        c, half = (b[:2] + b[2:]) / 2, (b[2:] - b[:2]) / 2 * k
-        boxes.append(np.r_[c - half, c + half])
-    out = []
-    for i in range(0, len(images), batch_size):
-        out += [p.landmarks for p in pred.predict_batch(images[i:i + batch_size], boxes[i:i + batch_size])]
-    return np.stack(out) if out else np.zeros((0, 68, 2))
+    from cariface.data.crop import uncrop_landmarks
+    from cariface.data.inference import refinement_crop
+
+    lm = predict_real(model, real, batch_size)
+    device = next(model.parameters()).device
+    for _ in range(int(refine_passes)):
+        xs, crops = zip(*(refinement_crop(im, p, int(spec.image_size), float(spec.crop_scale), spec.border,
+                                          refine_context) for im, p in zip(images, lm)))
+        x = torch.stack(xs)
+        with torch.no_grad():
+            out = [model.eval_landmarks(x[i:i + batch_size].to(device))[1].double().cpu().numpy()
+                   for i in range(0, len(x), batch_size)]
+        lm = uncrop_landmarks(np.concatenate(out), np.stack(crops))
+    return lm
 
 
 def score_checkpoint(ckpt: str | Path, folder: str | Path, scales=(1.0, 1.2, 1.4), device: str = "cpu",
