@@ -22,7 +22,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from cariface.data.context import mask_outside_square
+from cariface.data.context import kept_window, mask_outside_square
 from cariface.data.crop import square_from_landmarks
 from cariface.data.formats import read_landmarks
 
@@ -31,8 +31,7 @@ def mask_image(image: np.ndarray, landmarks: np.ndarray, keep: float, fill: str)
     """(H, W, 3) uint8 copy with the pixels outside the kept square painted flat."""
     cx, cy, side = square_from_landmarks(landmarks, keep)
     h, w = image.shape[:2]
-    r0, r1 = int(max(0, np.ceil(cy - side / 2))), int(min(h, np.floor(cy + side / 2) + 1))
-    c0, c1 = int(max(0, np.ceil(cx - side / 2))), int(min(w, np.floor(cx + side / 2) + 1))
+    r0, r1, c0, c1 = kept_window(h, w, cx, cy, side)
     if r1 <= r0 or c1 <= c0:
         raise ValueError(f"the kept square {c0}:{c1} x {r0}:{r1} lies outside the {w} x {h} image")
     if fill == "grey":

@@ -85,7 +85,7 @@ class Predictor:
         refine_passes: re-crops from the predicted landmarks after the first pass (0 by default:
             with the demo checkpoint every pass made the development NME worse, docs/predict.md).
         refine_context: None (refinement crops as they are) or the kept square / the predicted
-            landmark box's larger side in refinement passes (e.g. 1.1; the model should have been
+            landmark box's larger side in refinement passes (e.g. 1.0; the model should have been
             trained with ``augment.context_p`` > 0).
         device: where the network runs.
         checkpoint: path recorded in the JSON output.

@@ -25,6 +25,14 @@ FILL = tuple(int(round(255 * m)) for m in imagenet.IMAGENET_MEAN)
 """RGB uint8 paint outside the kept square: the ImageNet mean, so the network sees zeros there."""
 
 
+def kept_window(height: int, width: int, cx: float, cy: float, side: float) -> tuple[int, int, int, int]:
+    """``(r0, r1, c0, c1)``: rows r0..r1-1 and columns c0..c1-1 of an image whose pixel centres lie in the square."""
+    half = side / 2
+    r0, r1 = max(0, int(np.ceil(cy - half))), min(height, int(np.floor(cy + half)) + 1)
+    c0, c1 = max(0, int(np.ceil(cx - half))), min(width, int(np.floor(cx + half)) + 1)
+    return r0, r1, c0, c1
+
+
 def mask_outside_square(image: np.ndarray, cx: float, cy: float, side: float,
                         fill: tuple[int, int, int] = FILL) -> np.ndarray:
     """A copy of ``image`` with the pixels whose centres lie outside a square painted ``fill``.
@@ -43,10 +51,7 @@ def mask_outside_square(image: np.ndarray, cx: float, cy: float, side: float,
     if not (np.isfinite([cx, cy, side]).all() and side > 0):
         raise ValueError(f"the kept square needs a finite centre and a side > 0, got ({cx}, {cy}, {side})")
     h, w = image.shape[:2]
-    half = side / 2
-    # pixel i is kept when its centre i lies inside [c - half, c + half]
-    r0, r1 = max(0, int(np.ceil(cy - half))), min(h, int(np.floor(cy + half)) + 1)
-    c0, c1 = max(0, int(np.ceil(cx - half))), min(w, int(np.floor(cx + half)) + 1)
+    r0, r1, c0, c1 = kept_window(h, w, cx, cy, side)
     if r0 == 0 and c0 == 0 and r1 == h and c1 == w:
         return image
     out = np.empty_like(image)
