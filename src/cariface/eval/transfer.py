@@ -174,12 +174,8 @@ def score_checkpoint(ckpt: str | Path, folder: str | Path, scales=(1.0, 1.2, 1.4
     """
     from cariface.model.checkpoint import load_module
 
-    from cariface.model.checkpoint import load_checkpoint
-    from cariface.model.input_spec import InputSpec
-
     model = load_module(ckpt, map_location=device).eval()
-    spec = InputSpec.from_checkpoint(load_checkpoint(ckpt))
-    originals = None
+    spec = originals = None  # read once, and only for refinement
     if head_points is not None:
         from cariface.model.landmark_head import HEAD_POINTS
 
@@ -194,7 +190,10 @@ def score_checkpoint(ckpt: str | Path, folder: str | Path, scales=(1.0, 1.2, 1.4
         if refine_passes > 0:
             if originals is None:
                 from cariface.data.formats import read_caricature_data, read_image
+                from cariface.model.checkpoint import load_checkpoint
+                from cariface.model.input_spec import InputSpec
 
+                spec = InputSpec.from_checkpoint(load_checkpoint(ckpt))
                 recs = {r.name: r for r in read_caricature_data(folder, "all", on_bad_sample="error")[0]}
                 originals = [read_image(recs[n].image_path) for n in real.names]
             pred = refined_predictions(model, spec, real, originals, int(refine_passes), refine_context)

@@ -144,21 +144,17 @@ def _validate(s: dict) -> None:
         raise ValueError(f"jpeg_quality must be 1-100 and png_compression 0-9, got {s['jpeg_quality']!r}, {s['png_compression']!r}")
     if int(s["batch_size"]) < 1 or int(s["workers"]) < 1:
         raise ValueError(f"batch_size and workers must be >= 1, got {s['batch_size']!r}, {s['workers']!r}")
-    head = s["head"]
-    for k, least in (("forehead_height", 0.0), ("forehead_width", 0.0)):
-        r = head[k]
-        if len(r) != 2 or not least <= float(r[0]) <= float(r[1]):
-            raise ValueError(f"head.{k} must be [lo, hi] with {least} <= lo <= hi, got {r!r}")
-    if not 0.0 <= float(head["forehead"]) <= 1.0:
-        raise ValueError(f"head.forehead is a probability in [0, 1], got {head['forehead']!r}")
-    body = s["body"]
-    for k, least in (("neck_length", -0.5), ("shoulder_width", 0.0)):
-        r = body[k]
-        if len(r) != 2 or not least <= float(r[0]) <= float(r[1]):
-            raise ValueError(f"body.{k} must be [lo, hi] with {least} <= lo <= hi, got {r!r}")
-    for k in ("collar", "suit"):
-        if not 0.0 <= float(body[k]) <= 1.0:
-            raise ValueError(f"body.{k} is a probability in [0, 1], got {body[k]!r}")
+    # knobs added after synth-3: (section, (lo, hi) ranges with their least lo, probabilities)
+    for part, ranges, probs in (("head", (("forehead_height", 0.0), ("forehead_width", 0.0)), ("forehead",)),
+                                ("body", (("neck_length", -0.5), ("shoulder_width", 0.0)), ("collar", "suit"))):
+        knobs = s[part]
+        for k, least in ranges:
+            r = knobs[k]
+            if len(r) != 2 or not least <= float(r[0]) <= float(r[1]):
+                raise ValueError(f"{part}.{k} must be [lo, hi] with {least} <= lo <= hi, got {r!r}")
+        for k in probs:
+            if not 0.0 <= float(knobs[k]) <= 1.0:
+                raise ValueError(f"{part}.{k} is a probability in [0, 1], got {knobs[k]!r}")
     for dom in DOMAINS:
         mix = s["looks"].get(dom)
         if not mix or any(k not in LOOKS for k in mix) or sum(mix.values()) <= 0:
