@@ -36,7 +36,7 @@ from cariface.data.formats import IMAGE_SUFFIXES, read_image, to_rgb8
 from cariface.data.inference import refinement_crop
 from cariface.data.transforms import to_tensor
 from cariface.detect import make_detector
-from cariface.model.input_spec import InputSpec
+from cariface.model.input_spec import InputSpec, recommended_refine
 from cariface.prediction import Prediction, posed_in_image
 
 __all__ = ["Prediction", "Predictor", "list_images"]
@@ -82,19 +82,20 @@ class Predictor:
         detector: None (no detection: given box / landmarks or the whole image), a name
             ("auto", "dlib_hog", "dlib_mmod", "opencv_haar") or an object with ``detect(rgb) -> (N, 5)``
             (a :class:`~cariface.detect.DetectorChain` also records which of its stages found the face).
-        refine_passes: re-crops from the predicted landmarks after the first pass (0 by default:
-            with the demo checkpoint every pass made the development NME worse, docs/predict.md).
+        refine_passes: re-crops from the predicted landmarks after the first pass; None: the
+            checkpoint's recommendation (``model.predict_refine``; 0 for checkpoints without one:
+            a model trained without context masks gets worse with each pass, docs/predict.md).
         refine_context: None (refinement crops as they are) or the kept square / the predicted
             landmark box's larger side in refinement passes (e.g. 1.0; the model should have been
-            trained with ``augment.context_p`` > 0).
+            trained with ``augment.context_p`` > 0); "checkpoint": the checkpoint's recommendation.
         device: where the network runs.
         checkpoint: path recorded in the JSON output.
         crop_scale: override the checkpoint's crop side / landmark-box side (None: as trained).
     """
 
-    def __init__(self, model, spec: InputSpec | None = None, detector=None, refine_passes: int = 0,
+    def __init__(self, model, spec: InputSpec | None = None, detector=None, refine_passes: int | None = None,
                  device: str | torch.device = "cpu", checkpoint: str | None = None, crop_scale: float | None = None,
-                 refine_context: float | None = None):
+                 refine_context: float | str | None = "checkpoint"):
         import dataclasses
 
         self.device = torch.device(device)
@@ -106,6 +107,14 @@ class Predictor:
             raise ValueError(f"input image_size {self.spec.image_size} != the model's {model.hparams.image_size}")
         self.spec.check_normalisation()
         self.detector = make_detector(detector)
+        rec = recommended_refine(model.hparams)
+        if refine_passes is None:
+            refine_passes = rec["passes"]
+        if isinstance(refine_context, str):
+            if refine_context != "checkpoint":
+                raise ValueError(f"refine_context must be None, a kept-square scale > 0 or 'checkpoint', "
+                                 f"got {refine_context!r}")
+            refine_context = rec["context"]
         if int(refine_passes) < 0:
             raise ValueError(f"refine_passes must be >= 0, got {refine_passes}")
         self.refine_passes = int(refine_passes)

@@ -22,8 +22,9 @@ def run(cfg: DictConfig) -> dict:
     from cariface.api import Predictor, list_images
     from cariface.data.formats import read_image, read_landmarks
 
-    pred = Predictor.from_checkpoint(cfg.ckpt_path, device=cfg.get("device", "cpu"),
-                                     detector=cfg.get("detector"), refine_passes=int(cfg.refine_passes),
+    passes = cfg.get("refine_passes")
+    pred = Predictor.from_checkpoint(cfg.ckpt_path, device=cfg.get("device", "cpu"), detector=cfg.get("detector"),
+                                     refine_passes=None if passes is None else int(passes),
                                      refine_context=cfg.get("refine_context"))
     out = Path(cfg.out)
     if cfg.get("box") is not None or cfg.get("landmarks") is not None:

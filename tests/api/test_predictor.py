@@ -207,3 +207,36 @@ def test_refinement_with_context_paints_outside_the_predicted_face(predictor, ti
     torch.testing.assert_close(x[:, kept], bare[:, kept])
     with pytest.raises(ValueError, match="refine_context"):
         Predictor.from_checkpoint(tiny_ckpt, refine_context=0.0)
+
+
+def test_checkpoint_recommends_the_refinement(predictor, tmp_path):
+    """model.predict_refine travels in the checkpoint; the Predictor takes it unless told otherwise."""
+    from cariface import Predictor
+    from cariface.model.input_spec import check_refine
+
+    from .conftest import IMAGE_SIZE, tiny_checkpoint
+
+    ckpt = tiny_checkpoint(tmp_path / "rec.ckpt", image_size=IMAGE_SIZE, steps=1,
+                           predict_refine={"passes": 2, "context": 1.0})
+    rec = Predictor.from_checkpoint(ckpt)
+    assert (rec.refine_passes, rec.refine_context) == (2, 1.0)
+    img = face_picture(100, 140, seed=2)
+    box = np.array([30.0, 20.0, 100.0, 90.0])
+    out = rec.predict(img, box=box)
+    assert out.passes == 3 and out.info["refine_context"] == 1.0
+    # the same two masked passes asked for by hand give the same landmarks
+    by_hand = Predictor.from_checkpoint(ckpt, refine_passes=2, refine_context=1.0).predict(img, box=box)
+    np.testing.assert_allclose(out.landmarks, by_hand.landmarks)
+    # explicit settings win; a checkpoint without a recommendation does not refine
+    plain = Predictor.from_checkpoint(ckpt, refine_passes=1, refine_context=None)
+    assert (plain.refine_passes, plain.refine_context) == (1, None)
+    assert "refine_context" not in plain.predict(img, box=box).info
+    assert (predictor.refine_passes, predictor.refine_context) == (0, None)
+    assert Predictor.from_checkpoint(ckpt, refine_passes=0).predict(img, box=box).passes == 1
+    with pytest.raises(ValueError, match="'checkpoint'"):
+        Predictor.from_checkpoint(ckpt, refine_context="auto")
+    for bad, match in (({"passes": -1}, "passes"), ({"passes": 1.5}, "passes"), ({"context": 0}, "context"),
+                       ({"context": float("nan")}, "context"), ({"steps": 1}, "unknown")):
+        with pytest.raises(ValueError, match=match):
+            check_refine(bad)
+    assert check_refine(None) == {"passes": 0, "context": None}

@@ -35,7 +35,8 @@ def test_real_transfer_logs_real_figures_and_the_scale_sweep(tmp_path):
     folder = _real_folder(tmp_path / "real")
     out = tmp_path / "run"
     cfg = compose_cfg([*TOY_OVERRIDES, "trainer.max_steps=2", "trainer.val_check_interval=1",
-                       f"callbacks.real_transfer.folder={folder}", "callbacks.real_transfer.test_scales=[1.0,1.4]"],
+                       f"callbacks.real_transfer.folder={folder}", "callbacks.real_transfer.test_scales=[1.0,1.4]",
+                       "model.predict_refine.passes=1", "model.predict_refine.context=1.0"],
                       out)
     metrics, objects = train(use_toy_data(cfg))
     cb = next(c for c in objects["trainer"].callbacks if isinstance(c, RealTransfer))
@@ -63,6 +64,18 @@ def test_real_transfer_logs_real_figures_and_the_scale_sweep(tmp_path):
         assert sweep[s]["nme_iod"] == pytest.approx(saved[f"real_test/s{s}/nme_iod"], rel=1e-5)
     for name in ("transfer_per_image.csv", "transfer_bias.png", "transfer_ced.png", "transfer_grid.png"):
         assert (tmp_path / "tr" / name).stat().st_size > 0, name
+
+    # the recipe's recommended refinement (model.predict_refine) is scored again after testing, and
+    # gives what the command-line sweep gives with the same passes and mask
+    assert main([str(best), "--folder", str(folder), "--scales", "1.0", "1.4", "--refine", "1",
+                 "--refine-context", "1.0", "--out", str(tmp_path / "tr1")]) == 0
+    refined = json.loads((tmp_path / "tr1" / "transfer.json").read_text())
+    for s in ("1", "1.4"):
+        assert refined[s]["nme_iod"] == pytest.approx(saved[f"real_test/refined/s{s}/nme_iod"], rel=1e-5)
+        assert refined[s]["nme_iod"] != pytest.approx(saved[f"real_test/s{s}/nme_iod"], rel=1e-6)
+    spread = abs(saved["real_test/refined/s1/nme_iod"] - saved["real_test/refined/s1.4/nme_iod"])
+    assert saved["real_test/refined/scale_spread"] == pytest.approx(spread)
+    assert set(cb.test_errors_refined) == {1.0, 1.4}
 
 
 def test_real_scores_match_predictor_and_a_missing_folder_is_off(tmp_path):

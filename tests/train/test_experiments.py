@@ -107,31 +107,38 @@ def test_demo_uses_the_transfer_world_and_augmentation_at_a_smaller_budget(tmp_p
                                            "body"}
         assert cfg.callbacks.real_transfer.folder and cfg.callbacks.model_checkpoint.monitor == "val/nme_iod"
     assert demo.trainer.max_steps < transfer.trainer.max_steps
-    # transfer trains the head's contour on the real annotators' convention; demo keeps the template's
-    assert transfer.data.synthetic.contour_top == "eye_corner" and "contour_top" not in demo.data.synthetic
     from omegaconf import OmegaConf
 
+    from cariface.model.input_spec import check_refine
     from cariface.synth.world import merge_settings
 
-    knobs = {k: v for k, v in OmegaConf.to_container(transfer.data.synthetic).items() if k not in ("num_samples", "seed")}
-    assert merge_settings(knobs)["contour_top"] == "eye_corner"  # a knob the generator knows
-    # transfer draws caricature proportions (docs/sim2real.md); at the demo budget they did not help
-    ex = merge_settings(knobs)["exaggeration"]
+    # since the eleventh landing demo draws transfer's world at a smaller size: the real annotators'
+    # contour-top convention, the caricature proportions, the same short necks and clothes
+    world = {}
+    for cfg in (demo, transfer):
+        knobs = {k: v for k, v in OmegaConf.to_container(cfg.data.synthetic).items()
+                 if k not in ("num_samples", "seed")}
+        world[cfg.task_name] = merge_settings(knobs)  # knobs the generator knows
+    assert world["demo"] == world["transfer"]
+    assert world["demo"]["contour_top"] == "eye_corner" and world["demo"]["body"]["collar"] > 0
+    ex = world["demo"]["exaggeration"]
     assert ex["artist"]["proportions"] > 0 and ex["augmented"]["proportions"] > 0
-    assert "exaggeration" not in demo.data.synthetic
     assert demo.data.synthetic.num_samples < transfer.data.synthetic.num_samples
-    # both draw the same short necks and clothes, which the generator knows
-    assert demo.data.synthetic.body == transfer.data.synthetic.body
-    assert merge_settings(knobs)["body"]["collar"] > 0
-    # demo keeps the paper's constant rate; transfer decays over its last part (docs/sim2real.md)
+    # both train with context masks and recommend one masked refinement pass to the Predictor
+    for cfg in (demo, transfer):
+        assert cfg.data.augment.context_p > 0
+        assert check_refine(OmegaConf.to_container(cfg.model.predict_refine)) == {"passes": 1, "context": 1.0}
+    # both decay the rate over their last fifth (docs/sim2real.md)
     from cariface.model.lr_schedule import check_lr_schedule, lr_factor
-    assert check_lr_schedule(demo.model.lr_schedule)["kind"] == "constant"
-    node = check_lr_schedule(transfer.model.lr_schedule)
-    total = transfer.trainer.max_steps
-    assert node["kind"] == "wsd"
-    assert lr_factor(total // 2, total, node["kind"], node["warmup_steps"], node["final_ratio"], node["decay_from"]) == 1.0
-    assert lr_factor(total - 1, total, node["kind"], node["warmup_steps"], node["final_ratio"],
-                     node["decay_from"]) == pytest.approx(node["final_ratio"])
+
+    for cfg in (demo, transfer):
+        node = check_lr_schedule(cfg.model.lr_schedule)
+        total = cfg.trainer.max_steps
+        assert node["kind"] == "wsd"
+        assert lr_factor(total // 2, total, node["kind"], node["warmup_steps"], node["final_ratio"],
+                         node["decay_from"]) == 1.0
+        assert lr_factor(total - 1, total, node["kind"], node["warmup_steps"], node["final_ratio"],
+                         node["decay_from"]) == pytest.approx(node["final_ratio"])
 
 
 def test_experiment_settings_reads_a_recipes_world(tmp_path):

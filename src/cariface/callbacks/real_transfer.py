@@ -8,7 +8,9 @@ The figures are *logged only* (``real/nme_iod``, ``real/nme_<region>``,
 keeps monitoring the synthetic ``val/nme_iod`` unless a config names a ``real/``
 key on purpose. After testing, the tested weights are scored at each of
 ``test_scales`` (``real_test/s1.2/nme_iod`` ...); :class:`TestReport` adds those to
-``metrics.json`` and overlays the real CED on the synthetic one.
+``metrics.json`` and overlays the real CED on the synthetic one. When the model
+recommends refinement passes (``model.predict_refine``), the sweep is scored again
+the way the Predictor runs it by default (``real_test/refined/s1.2/nme_iod`` ...).
 
 A missing folder is logged once and the callback does nothing (the package never
 needs the real set at run time).
@@ -52,6 +54,7 @@ class RealTransfer(L.Callback):
         self.metrics: dict[str, float] = {}
         self.test_metrics: dict[str, float] = {}
         self.test_errors: dict[float, np.ndarray] = {}
+        self.test_errors_refined: dict[float, np.ndarray] = {}
 
     @property
     def active(self) -> bool:
@@ -101,7 +104,7 @@ class RealTransfer(L.Callback):
     def on_test_epoch_end(self, trainer, pl_module) -> None:
         if not self.active or not self._scores(pl_module):
             return
-        self.test_metrics, self.test_errors = {}, {}
+        self.test_metrics, self.test_errors, self.test_errors_refined = {}, {}, {}
         for s in self.test_scales:
             figs, errs = self._score(pl_module, s, f"real_test/s{s:g}/")
             self.test_metrics.update(figs)
@@ -111,3 +114,40 @@ class RealTransfer(L.Callback):
             self.test_metrics["real_test/scale_spread"] = float(max(vals) - min(vals))
             log.info("real transfer after test: %s (NME iod by crop scale)",
                      ", ".join(f"{s:g}: {100 * v:.2f} %" for s, v in zip(self.test_scales, vals)))
+        self._test_refined(trainer, pl_module)
+
+    def _test_refined(self, trainer, pl_module) -> None:
+        """The sweep again as the Predictor runs the checkpoint by default: its recommended
+        refinement (``model.predict_refine``) after the first crop; ``real_test/refined/s1.2/...``."""
+        from cariface.model.input_spec import InputSpec, recommended_refine
+
+        rec = recommended_refine(pl_module.hparams)
+        if rec["passes"] == 0 or not self.test_scales:
+            return
+        import torch
+
+        from cariface.data.formats import read_caricature_data, read_image
+        from cariface.eval.metrics import landmark_errors
+        from cariface.eval.transfer import real_figures, refined_predictions
+
+        spec = InputSpec.from_datamodule(getattr(trainer, "datamodule", None), int(pl_module.hparams.image_size))
+        recs = {r.name: r for r in read_caricature_data(self.folder, "all", on_bad_sample="error")[0]}
+        vals = []
+        was_training = pl_module.training
+        pl_module.eval()
+        try:
+            for s in self.test_scales:
+                real = self._set(pl_module, s)
+                originals = [read_image(recs[n].image_path) for n in real.names]
+                with torch.no_grad():
+                    pred = refined_predictions(pl_module, spec, real, originals, rec["passes"], rec["context"],
+                                               self.batch_size)
+                self.test_metrics.update(real_figures(pred, real.gt, f"real_test/refined/s{s:g}/"))
+                self.test_errors_refined[s] = landmark_errors(pred, real.gt)["nme_iod"]
+                vals.append(self.test_metrics[f"real_test/refined/s{s:g}/nme_iod"])
+        finally:
+            pl_module.train(was_training)
+        self.test_metrics["real_test/refined/scale_spread"] = float(max(vals) - min(vals))
+        log.info("real transfer after test, %d refinement pass(es), context %s: %s (NME iod by first crop scale)",
+                 rec["passes"], rec["context"],
+                 ", ".join(f"{s:g}: {100 * v:.2f} %" for s, v in zip(self.test_scales, vals)))

@@ -143,6 +143,8 @@ class TestReport(L.Callback):
             curves = {"model, synthetic test": cols["nme_iod"], "mean shape (GT box)": cols["baseline_nme_iod"]}
             for s, e in (real.test_errors.items() if real is not None else ()):
                 curves[f"model, real (crop {s:g})"] = e
+            for s, e in (getattr(real, "test_errors_refined", {}).items() if real is not None else ()):
+                curves[f"model, real (crop {s:g}, refined)"] = e
             if len(curves) > 2:
                 t = max(t, 0.3)
             plot_ced(curves, out / "ced.png", t, key="nme_iod")

@@ -6,9 +6,10 @@ ckpt_path: ???
 input: ???                 # an image file or a folder of images (jpg, png, webp, bmp, tif)
 out: ???                   # output folder
 detector: auto             # auto (HOG, HOG retry, CNN if installed) | dlib_hog | dlib_mmod | opencv_haar | none (none: whole image)
-refine_passes: 0           # re-crops from the predicted landmarks after the first pass (0: measured best, docs/predict.md)
-refine_context: null       # in refinement passes, paint outside this x the predicted landmark box flat (e.g. 1.0;
-                           # for models trained with data.augment.context_p > 0; cariface.data.context)
+refine_passes: null        # re-crops from the predicted landmarks after the first pass (null: the checkpoint's
+                           # model.predict_refine, 0 for checkpoints without one; docs/predict.md)
+refine_context: checkpoint # in refinement passes, paint outside this x the predicted landmark box flat (e.g. 1.0,
+                           # for models trained with data.augment.context_p > 0; null: no mask; cariface.data.context)
 box: null                  # [x_min, y_min, x_max, y_max] px: your own face box (single image input)
 landmarks: null            # a 68-line "x y" file to crop around (single image input)
 redo: false                # predict again images whose NAME.json exists

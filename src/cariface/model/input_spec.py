@@ -7,11 +7,18 @@ consumer (evaluate, predict, export) reads them from there instead of from its
 own config. Checkpoints written before the entry existed get the defaults of the
 time (``image_size`` from the hyper-parameters, crop 1.2 x the landmark box,
 replicate border, ImageNet statistics).
+
+A recipe may also recommend how the Predictor refines (``model.predict_refine``, in
+the module's hyper-parameters: :func:`recommended_refine`); a model trained with
+context masks is best run with masked refinement passes, one trained without them
+is not (docs/predict.md).
 """
 
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
+
+import numpy as np
 
 from cariface.utils.imagenet import IMAGENET_MEAN, IMAGENET_STD
 
@@ -92,3 +99,36 @@ class InputSpec:
         """Keyword arguments for CariDataModule that make its eval crops match the checkpoint."""
         return {"image_size": int(self.image_size), "crop_scale": float(self.crop_scale),
                 "crop_mode": self.crop_mode, "border": self.border}
+
+
+REFINE_DEFAULTS = {"passes": 0, "context": None}
+
+
+def check_refine(refine: dict | None, where: str = "model.predict_refine") -> dict:
+    """The refinement a training recipe recommends to the Predictor, checked.
+
+    Args:
+        refine: None (no refinement) or ``{"passes": int >= 0, "context": None | float > 0}``:
+            re-crops from the predicted landmarks after the first pass, and the kept square
+            / predicted landmark box in those passes (:func:`cariface.data.inference.refinement_crop`).
+    Returns:
+        a plain dict with both keys.
+    """
+    d = {**REFINE_DEFAULTS, **dict(refine or {})}
+    if set(d) - set(REFINE_DEFAULTS):
+        raise ValueError(f"unknown {where} settings {sorted(set(d) - set(REFINE_DEFAULTS))}; "
+                         f"known: {sorted(REFINE_DEFAULTS)}")
+    passes = d["passes"]
+    if isinstance(passes, bool) or not float(passes).is_integer() or int(passes) < 0:
+        raise ValueError(f"{where}.passes must be an integer >= 0, got {passes!r}")
+    ctx = d["context"]
+    if ctx is not None:
+        if isinstance(ctx, bool) or not (np.isfinite(float(ctx)) and float(ctx) > 0):
+            raise ValueError(f"{where}.context must be null or a kept-square scale > 0, got {ctx!r}")
+        ctx = float(ctx)
+    return {"passes": int(passes), "context": ctx}
+
+
+def recommended_refine(hparams) -> dict:
+    """``model.predict_refine`` of a module's hyper-parameters; no refinement for older checkpoints."""
+    return check_refine(dict(hparams).get("predict_refine"))

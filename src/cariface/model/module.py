@@ -102,6 +102,9 @@ class CariFaceModule(L.LightningModule):
         test_keep_images: how many test images (with predictions) to keep for the report grid.
         eval_flip: label-free landmarks are the mean of the crop's and its mirror image's
             (test-time flip, :meth:`eval_landmarks`; an inference setting, off for the paper).
+        predict_refine: the refinement the recipe recommends to :class:`cariface.api.Predictor`
+            (``{"passes": int, "context": None | float}``, :func:`cariface.model.input_spec.check_refine`);
+            stored only, for the Predictor and the real-transfer sweep after testing.
         landmark_head: the 2D heat-map head (:mod:`cariface.model.landmark_head`, a sim-to-real
             switch, off by default): ``enabled``, ``weight`` (of its loss, mean distance in crop
             sides, beside E_ver and E_lan), ``points`` ("inner": it gives points 17-67 and the
@@ -130,6 +133,7 @@ class CariFaceModule(L.LightningModule):
         landmark_head: dict | None = None,
         eval_flip: bool = False,
         lr_schedule: dict | None = None,
+        predict_refine: dict | None = None,
         template_obj: Any = None,
     ):
         super().__init__()
@@ -144,6 +148,9 @@ class CariFaceModule(L.LightningModule):
         if head["points"] not in HEAD_POINTS:
             raise ValueError(f"model.landmark_head.points must be one of {HEAD_POINTS}, got {head['points']!r}")
         lr_schedule = check_lr_schedule(_plain(lr_schedule))
+        from cariface.model.input_spec import check_refine
+
+        predict_refine = check_refine(_plain(predict_refine))
         if loss_reduction not in ("sum", "mean"):
             raise ValueError(f"model.loss_reduction must be 'sum' or 'mean', got {loss_reduction!r}")
         self.save_hyperparameters(
@@ -168,6 +175,7 @@ class CariFaceModule(L.LightningModule):
                 "landmark_head": {"enabled": bool(head["enabled"]), "weight": float(head["weight"]),
                                   "points": str(head["points"]), "width": int(head["width"])},
                 "lr_schedule": lr_schedule,
+                "predict_refine": predict_refine,
             }
         )
         from cariface.assets.templates import load_template

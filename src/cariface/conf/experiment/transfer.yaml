@@ -36,9 +36,11 @@ data:
   augment:
     style_p: 0.3
     rotate: 10.0
-    context_p: 0.3         # 30 % of crops painted flat outside a square about the face (cariface.data.context):
-                           # 10.9 -> 10.7 % at crop 1.2 in one pass, and with predict's refine_passes=1
-                           # refine_context=1.0: 9.6 / 10.2 / 11.5 % at crops 1.0 / 1.2 / 1.4 (docs/sim2real.md)
+    context_p: 0.5         # half the crops painted flat outside a square about the face (cariface.data.context):
+    context_keep: [0.9, 1.3]   # at 0.3 and [1.0, 1.3]: 10.9 -> 10.7 % at crop 1.2 in one pass, 9.6 / 10.2 / 11.5 %
+                           # at crops 1.0 / 1.2 / 1.4 with the masked refinement pass below (docs/sim2real.md);
+                           # squares down to 0.9 x the box, as the refinement pass's mask about a too-small
+                           # first prediction
 model:
   encoder:                 # ImageNet-pretrained EfficientNet-Lite0 (weights fetched and verified on first use;
     arch: efficientnet_lite0   # cariface.assets.backbone); it transferred better than ResNet-18 from scratch
@@ -49,6 +51,9 @@ model:
     points: all            # after 3,000 steps the head's contour beat the mesh's rule on the dev set
                            # (13.1 against 13.8 % at crop 1.2; at the demo's 400 steps it is the other way round)
   eval_flip: true          # test-time flip: a further 1.1 points on the dev set
+  predict_refine:          # what predict does by default with this checkpoint (and real_test/refined/* after
+    passes: 1              # testing): one refinement pass that shows only the predicted landmark box (1.0 x);
+    context: 1.0           # without the mask a refinement pass makes it worse (docs/predict.md)
   pca:
     max_meshes: 1000
   optimizer:
