@@ -1,7 +1,7 @@
 # @package _global_
 # Best synthetic-only recipe for real caricatures on a 2-core CPU machine (budget 2 hours,
-# data generation included; 96 minutes measured, real dev set 10.7 % NME iod at crop 1.2:
-# docs/sim2real.md): the synth-3 world with caricature proportions and clothes, 12,000 samples
+# data generation included; 76 minutes measured, real dev set 10.0 % NME iod at crop 1.2 the way
+# predict runs the checkpoint, 10.7 % in one pass: docs/sim2real.md): the synth-3 world with caricature proportions and clothes, 12,000 samples
 # at 128 px with the real annotators' contour-top convention, an ImageNet-pretrained EfficientNet-Lite0 version of the paper's network with the
 # 2D landmark head and the test-time flip, 5,000 steps of 16 at a constant rate that decays
 # linearly over the last fifth, crops whose scale and centre vary, art-filter re-drawings, context masks; the
@@ -36,11 +36,10 @@ data:
   augment:
     style_p: 0.3
     rotate: 10.0
-    context_p: 0.5         # half the crops painted flat outside a square about the face (cariface.data.context):
-    context_keep: [0.9, 1.3]   # at 0.3 and [1.0, 1.3]: 10.9 -> 10.7 % at crop 1.2 in one pass, 9.6 / 10.2 / 11.5 %
-                           # at crops 1.0 / 1.2 / 1.4 with the masked refinement pass below (docs/sim2real.md);
-                           # squares down to 0.9 x the box, as the refinement pass's mask about a too-small
-                           # first prediction
+    context_p: 0.5         # half the crops painted flat outside a square about the face (cariface.data.context),
+    context_keep: [0.9, 1.3]   # squares down to 0.9 x the box, as the refinement pass's mask about a too-small
+                           # first prediction. With the masked refinement pass below, crops 1.0 / 1.2 / 1.4:
+                           # 9.3 / 10.0 / 11.8 % (at p 0.3 and [1.0, 1.3]: 9.6 / 10.2 / 11.5; docs/sim2real.md)
 model:
   encoder:                 # ImageNet-pretrained EfficientNet-Lite0 (weights fetched and verified on first use;
     arch: efficientnet_lite0   # cariface.assets.backbone); it transferred better than ResNet-18 from scratch
