@@ -4,7 +4,8 @@
     python benchmarks/score_real.py CKPT ../shared/reference/caricature_data_dev           # Caricature-Data layout
 
 Each image is cropped from the box of its ground-truth landmarks (the training
-crop rule, ``crop_scale`` x the larger box side); the model gets only the crop,
+crop rule, ``crop_scale`` x the larger box side), then refined as the checkpoint
+recommends (``model.predict_refine``); the model gets only the crop,
 and its contour vertices follow its label-free ``eval_contour`` rule. The ground
 truth then scores the prediction (in original-image pixels) and places the
 mean-shape baseline (the template's frontal landmarks fitted to the same box).
@@ -77,7 +78,9 @@ def main(argv: list[str] | None = None) -> int:
     lm3d = np.asarray(m.template.vertices)[np.asarray(m.template.landmarks)]
     errs = landmark_errors(res["pred"], res["gt"])
     base = landmark_errors(mean_shape_baseline(lm3d, res["gt"]), res["gt"])
-    print(f"eval_contour: {m.hparams.get('eval_contour', 'visibility')}  silhouette_update: {m.hparams.silhouette_update}")
+    print(f"eval_contour: {m.hparams.get('eval_contour', 'visibility')}  silhouette_update: {m.hparams.silhouette_update}"
+          f"  refinement passes: {predictor.refine_passes} (context {predictor.refine_context}; the checkpoint's"
+          f" model.predict_refine)")
     for i, name in enumerate(res["names"]):
         print(f"  {name}: NME_iod {100 * errs['nme_iod'][i]:.2f} %  (mean shape {100 * base['nme_iod'][i]:.2f} %)")
     for key in ("nme_iod", "nme_ipn", "nme_diag"):

@@ -34,6 +34,7 @@ from cariface.geometry.camera import initial_pose, project
 from cariface.geometry.landmarks import CONTOUR, IBUG68_FLIP, NUM_CONTOUR, NUM_LANDMARKS
 from cariface.model.decoder import ShapeDecoder
 from cariface.model.encoder import Encoder
+from cariface.model.input_spec import check_refine
 from cariface.model.landmark_head import HEAD_POINTS, LandmarkHead, head_loss
 from cariface.model.losses import landmark_loss, vertex_loss
 from cariface.model.lr_schedule import build_scheduler, check_lr_schedule
@@ -148,8 +149,6 @@ class CariFaceModule(L.LightningModule):
         if head["points"] not in HEAD_POINTS:
             raise ValueError(f"model.landmark_head.points must be one of {HEAD_POINTS}, got {head['points']!r}")
         lr_schedule = check_lr_schedule(_plain(lr_schedule))
-        from cariface.model.input_spec import check_refine
-
         predict_refine = check_refine(_plain(predict_refine))
         if loss_reduction not in ("sum", "mean"):
             raise ValueError(f"model.loss_reduction must be 'sum' or 'mean', got {loss_reduction!r}")
