@@ -36,7 +36,7 @@ from cariface.data.formats import IMAGE_SUFFIXES, read_image, to_rgb8
 from cariface.data.inference import refinement_crop
 from cariface.data.transforms import to_tensor
 from cariface.detect import make_detector
-from cariface.model.input_spec import InputSpec, recommended_refine
+from cariface.model.input_spec import InputSpec, check_refine, recommended_refine
 from cariface.prediction import Prediction, posed_in_image
 
 __all__ = ["Prediction", "Predictor", "list_images"]
@@ -115,12 +115,8 @@ class Predictor:
                 raise ValueError(f"refine_context must be None, a kept-square scale > 0 or 'checkpoint', "
                                  f"got {refine_context!r}")
             refine_context = rec["context"]
-        if int(refine_passes) < 0:
-            raise ValueError(f"refine_passes must be >= 0, got {refine_passes}")
-        self.refine_passes = int(refine_passes)
-        if refine_context is not None and not (np.isfinite(refine_context) and float(refine_context) > 0):
-            raise ValueError(f"refine_context must be None or a kept-square scale > 0, got {refine_context}")
-        self.refine_context = None if refine_context is None else float(refine_context)
+        chosen = check_refine({"passes": refine_passes, "context": refine_context}, "refine_")
+        self.refine_passes, self.refine_context = chosen["passes"], chosen["context"]
         self.checkpoint = None if checkpoint is None else str(checkpoint)
         self.image_size = int(self.spec.image_size)
         self.faces = self.model.faces.cpu().numpy()

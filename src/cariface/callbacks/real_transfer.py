@@ -126,19 +126,18 @@ class RealTransfer(L.Callback):
             return
         import torch
 
-        from cariface.data.formats import read_caricature_data, read_image
         from cariface.eval.metrics import landmark_errors
-        from cariface.eval.transfer import real_figures, refined_predictions
+        from cariface.eval.transfer import read_originals, real_figures, refined_predictions
 
         spec = InputSpec.from_datamodule(getattr(trainer, "datamodule", None), int(pl_module.hparams.image_size))
-        recs = {r.name: r for r in read_caricature_data(self.folder, "all", on_bad_sample="error")[0]}
+        # every scale's set holds the same images in the same order
+        originals = read_originals(self.folder, self._set(pl_module, self.test_scales[0]).names)
         vals = []
         was_training = pl_module.training
         pl_module.eval()
         try:
             for s in self.test_scales:
                 real = self._set(pl_module, s)
-                originals = [read_image(recs[n].image_path) for n in real.names]
                 with torch.no_grad():
                     pred = refined_predictions(pl_module, spec, real, originals, rec["passes"], rec["context"],
                                                self.batch_size)

@@ -128,6 +128,15 @@ def real_figures(pred: np.ndarray, gt: np.ndarray, prefix: str = "real/") -> dic
     return out
 
 
+def read_originals(folder: str | Path, names: list[str]) -> list[np.ndarray]:
+    """(H, W, 3) uint8 RGB pictures of a Caricature-Data folder, in the order of ``names``
+    (a :class:`RealSet`'s), for the refinement passes that re-crop them."""
+    from cariface.data.formats import read_caricature_data, read_image
+
+    recs = {r.name: r for r in read_caricature_data(folder, "all", on_bad_sample="error")[0]}
+    return [read_image(recs[n].image_path) for n in names]
+
+
 def refined_predictions(model, spec, real: RealSet, images: list[np.ndarray], refine_passes: int,
                         refine_context: float | None, batch_size: int = 16) -> np.ndarray:
     """(N, 68, 2) image-px landmarks after refinement passes, as :class:`cariface.api.Predictor` runs them.
@@ -189,13 +198,11 @@ def score_checkpoint(ckpt: str | Path, folder: str | Path, scales=(1.0, 1.2, 1.4
         real = load_real_set(folder, int(model.hparams.image_size), float(s), max_images)
         if refine_passes > 0:
             if originals is None:
-                from cariface.data.formats import read_caricature_data, read_image
                 from cariface.model.checkpoint import load_checkpoint
                 from cariface.model.input_spec import InputSpec
 
                 spec = InputSpec.from_checkpoint(load_checkpoint(ckpt))
-                recs = {r.name: r for r in read_caricature_data(folder, "all", on_bad_sample="error")[0]}
-                originals = [read_image(recs[n].image_path) for n in real.names]
+                originals = read_originals(folder, real.names)
             pred = refined_predictions(model, spec, real, originals, int(refine_passes), refine_context)
         else:
             pred = predict_real(model, real)

@@ -104,27 +104,28 @@ class InputSpec:
 REFINE_DEFAULTS = {"passes": 0, "context": None}
 
 
-def check_refine(refine: dict | None, where: str = "model.predict_refine") -> dict:
-    """The refinement a training recipe recommends to the Predictor, checked.
+def check_refine(refine: dict | None, prefix: str = "model.predict_refine.") -> dict:
+    """Refinement settings, checked: a recipe's recommendation or a Predictor's own.
 
     Args:
         refine: None (no refinement) or ``{"passes": int >= 0, "context": None | float > 0}``:
             re-crops from the predicted landmarks after the first pass, and the kept square
             / predicted landmark box in those passes (:func:`cariface.data.inference.refinement_crop`).
+        prefix: what the error messages put before ``passes`` / ``context`` (the caller's names).
     Returns:
         a plain dict with both keys.
     """
     d = {**REFINE_DEFAULTS, **dict(refine or {})}
     if set(d) - set(REFINE_DEFAULTS):
-        raise ValueError(f"unknown {where} settings {sorted(set(d) - set(REFINE_DEFAULTS))}; "
+        raise ValueError(f"unknown {prefix.rstrip('._')} settings {sorted(set(d) - set(REFINE_DEFAULTS))}; "
                          f"known: {sorted(REFINE_DEFAULTS)}")
     passes = d["passes"]
     if isinstance(passes, bool) or not float(passes).is_integer() or int(passes) < 0:
-        raise ValueError(f"{where}.passes must be an integer >= 0, got {passes!r}")
+        raise ValueError(f"{prefix}passes must be an integer >= 0, got {passes!r}")
     ctx = d["context"]
     if ctx is not None:
         if isinstance(ctx, bool) or not (np.isfinite(float(ctx)) and float(ctx) > 0):
-            raise ValueError(f"{where}.context must be null or a kept-square scale > 0, got {ctx!r}")
+            raise ValueError(f"{prefix}context must be null or a kept-square scale > 0, got {ctx!r}")
         ctx = float(ctx)
     return {"passes": int(passes), "context": ctx}
 
