@@ -73,21 +73,40 @@ class RealTransfer(L.Callback):
                                               self.max_images)
         return self._sets[scale]
 
-    def _score(self, pl_module, scale: float, prefix: str) -> tuple[dict[str, float], np.ndarray]:
+    def _score(self, pl_module, scale: float, prefix: str, refine: tuple | None = None
+               ) -> tuple[dict[str, float], np.ndarray]:
+        """Figures and per-image NME iod at one crop scale; ``refine``: None (one pass) or
+        (input spec, original pictures, passes, context) for the Predictor's refinement."""
+        import torch
+
         from cariface.eval.metrics import landmark_errors
-        from cariface.eval.transfer import predict_real, real_figures
+        from cariface.eval.transfer import predict_real, real_figures, refined_predictions
 
         real = self._set(pl_module, scale)
         was_training = pl_module.training
         pl_module.eval()
         try:
-            import torch
-
             with torch.no_grad():
-                pred = predict_real(pl_module, real, self.batch_size)
+                if refine is None:
+                    pred = predict_real(pl_module, real, self.batch_size)
+                else:
+                    spec, originals, passes, context = refine
+                    pred = refined_predictions(pl_module, spec, real, originals, passes, context, self.batch_size)
         finally:
             pl_module.train(was_training)
         return real_figures(pred, real.gt, prefix), landmark_errors(pred, real.gt)["nme_iod"]
+
+    def _sweep(self, pl_module, prefix: str, errors: dict, how: str, refine: tuple | None = None) -> None:
+        """Score every test scale into ``test_metrics`` (``<prefix>s1.2/...``, ``<prefix>scale_spread``)
+        and ``errors``, and log the NME iod by crop scale (``how``: how the model was run)."""
+        vals = []
+        for s in self.test_scales:
+            figs, errors[s] = self._score(pl_module, s, f"{prefix}s{s:g}/", refine)
+            self.test_metrics.update(figs)
+            vals.append(figs[f"{prefix}s{s:g}/nme_iod"])
+        self.test_metrics[f"{prefix}scale_spread"] = float(max(vals) - min(vals))
+        log.info("real transfer after test, %s: %s (NME iod by first crop scale)", how,
+                 ", ".join(f"{s:g}: {100 * v:.2f} %" for s, v in zip(self.test_scales, vals)))
 
     @staticmethod
     def _scores(pl_module) -> bool:
@@ -105,48 +124,20 @@ class RealTransfer(L.Callback):
         if not self.active or not self._scores(pl_module):
             return
         self.test_metrics, self.test_errors, self.test_errors_refined = {}, {}, {}
-        for s in self.test_scales:
-            figs, errs = self._score(pl_module, s, f"real_test/s{s:g}/")
-            self.test_metrics.update(figs)
-            self.test_errors[s] = errs
-        if self.test_scales:
-            vals = [self.test_metrics[f"real_test/s{s:g}/nme_iod"] for s in self.test_scales]
-            self.test_metrics["real_test/scale_spread"] = float(max(vals) - min(vals))
-            log.info("real transfer after test: %s (NME iod by crop scale)",
-                     ", ".join(f"{s:g}: {100 * v:.2f} %" for s, v in zip(self.test_scales, vals)))
-        self._test_refined(trainer, pl_module)
-
-    def _test_refined(self, trainer, pl_module) -> None:
-        """The sweep again as the Predictor runs the checkpoint by default: its recommended
-        refinement (``model.predict_refine``) after the first crop; ``real_test/refined/s1.2/...``."""
+        if not self.test_scales:
+            return
+        self._sweep(pl_module, "real_test/", self.test_errors, "one pass")
+        # again the way the Predictor runs the checkpoint by default: its recommended refinement
         from cariface.model.input_spec import InputSpec, recommended_refine
 
         rec = recommended_refine(pl_module.hparams)
-        if rec["passes"] == 0 or not self.test_scales:
+        if rec["passes"] == 0:
             return
-        import torch
-
-        from cariface.eval.metrics import landmark_errors
-        from cariface.eval.transfer import read_originals, real_figures, refined_predictions
+        from cariface.eval.transfer import read_originals
 
         spec = InputSpec.from_datamodule(getattr(trainer, "datamodule", None), int(pl_module.hparams.image_size))
         # every scale's set holds the same images in the same order
         originals = read_originals(self.folder, self._set(pl_module, self.test_scales[0]).names)
-        vals = []
-        was_training = pl_module.training
-        pl_module.eval()
-        try:
-            for s in self.test_scales:
-                real = self._set(pl_module, s)
-                with torch.no_grad():
-                    pred = refined_predictions(pl_module, spec, real, originals, rec["passes"], rec["context"],
-                                               self.batch_size)
-                self.test_metrics.update(real_figures(pred, real.gt, f"real_test/refined/s{s:g}/"))
-                self.test_errors_refined[s] = landmark_errors(pred, real.gt)["nme_iod"]
-                vals.append(self.test_metrics[f"real_test/refined/s{s:g}/nme_iod"])
-        finally:
-            pl_module.train(was_training)
-        self.test_metrics["real_test/refined/scale_spread"] = float(max(vals) - min(vals))
-        log.info("real transfer after test, %d refinement pass(es), context %s: %s (NME iod by first crop scale)",
-                 rec["passes"], rec["context"],
-                 ", ".join(f"{s:g}: {100 * v:.2f} %" for s, v in zip(self.test_scales, vals)))
+        self._sweep(pl_module, "real_test/refined/", self.test_errors_refined,
+                    f"{rec['passes']} refinement pass(es), context {rec['context']}",
+                    (spec, originals, rec["passes"], rec["context"]))
