@@ -6,12 +6,13 @@ Protocols (every image is scored in each; none of them lets a prediction see its
 except through the box where that is the protocol):
 
 * ``gt box``: the crop around the true landmarks' box (the training crop rule), one pass;
-* ``gt box + refine``: the same, then re-cropped from the predicted landmarks;
-* ``detector D, refine N``: the box of detector D (``--detectors``; ``auto`` is the chain
-  dlib HOG -> HOG retry -> dlib CNN) mapped by the calibration of the stage that found it,
-  N re-crops from the prediction; an image where no face is found falls back to the whole
-  picture and is scored like the others (counted in "faces found");
-* ``whole image, refine 1``: no detector at all.
+* ``gt box + refine N``: the same, then N re-crops from the predicted landmarks (each N of ``--refine``);
+* ``detector D, refine N``: the box of detector D (``--detectors``; ``accurate`` is the chain
+  dlib CNN -> dlib HOG, ``auto`` the chain dlib HOG -> HOG retry -> dlib CNN) mapped by the
+  calibration of the stage that found it, N re-crops from the prediction; an image where no
+  face is found falls back to the whole picture and is scored like the others (counted in
+  "faces found");
+* ``whole image, refine N``: no detector at all (the largest N of ``--refine``, at least 1).
 
 ``--refine-context K`` paints every refinement crop outside K x the predicted landmark box
 flat (``Predictor(refine_context=K)``, for models trained with ``augment.context_p``).
@@ -37,7 +38,7 @@ def main(argv=None) -> None:
     ap.add_argument("--ckpt", required=True)
     ap.add_argument("--root", default=str(REPO.parent / "shared/reference/caricature_data_dev"))
     ap.add_argument("--refine", type=int, nargs="+", default=[0, 1, 2])
-    ap.add_argument("--detectors", nargs="+", default=["auto", "dlib_hog"])
+    ap.add_argument("--detectors", nargs="+", default=["accurate", "auto"])
     ap.add_argument("--refine-context", type=float, default=None, metavar="K",
                     help="refinement crops show only K x the predicted landmark box (Predictor.refine_context)")
     ap.add_argument("--per-image", default=None, metavar="CSV",
@@ -65,10 +66,10 @@ def main(argv=None) -> None:
         per_image[f"crop_ratio[{name}]"] = np.array([float(p.crop[2]) for p in preds]) / gt_side  # [x0, y0, side, scale]
         rows.append((name, found, len(preds), 100 * nme.mean(), 100 * np.median(nme), 1e3 * seconds / len(preds)))
 
-    for r in (0, 1):
+    for r in sorted({0, *args.refine}):  # the box protocol at every pass count the detectors run with
         t = time.perf_counter()
         preds = plain.predict_batch(rgbs, boxes=gt_boxes, refine_passes=r)
-        score("gt box" + (" + refine 1" if r else ""), preds, time.perf_counter() - t)
+        score("gt box" + (f" + refine {r}" if r else ""), preds, time.perf_counter() - t)
     for d in args.detectors:
         det = Predictor.from_checkpoint(args.ckpt, detector=d, refine_context=args.refine_context)
         for r in args.refine:
@@ -76,8 +77,9 @@ def main(argv=None) -> None:
             preds = det.predict_batch(rgbs, refine_passes=r)
             score(f"detector {d}, refine {r}", preds, time.perf_counter() - t)
         stages[d] = _stage_table(preds, names)
+    whole = max(1, *args.refine)
     t = time.perf_counter()
-    score("whole image, refine 1", plain.predict_batch(rgbs, refine_passes=1), time.perf_counter() - t)
+    score(f"whole image, refine {whole}", plain.predict_batch(rgbs, refine_passes=whole), time.perf_counter() - t)
     if args.per_image:
         _write_per_image(args.per_image, names, per_image)
     print("| protocol | faces found | images scored | NME iod mean | NME iod median | ms / image |")

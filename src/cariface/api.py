@@ -1,7 +1,7 @@
 """The user facade: a checkpoint in, landmarks, meshes and files out.
 
     from cariface import Predictor
-    pred = Predictor.from_checkpoint("best.ckpt", detector="auto")   # detector optional (auto: HOG, retry, CNN)
+    pred = Predictor.from_checkpoint("best.ckpt", detector="accurate")   # optional (accurate: CNN, then HOG)
     out = pred.predict("face.jpg")                 # or an (H, W, 3) uint8 RGB array; box= / landmarks= optional
     out.landmarks, out.vertices_image              # (68, 2) image px, (V, 3) posed mesh in image px
     out.save("results", "face", image)             # NAME.txt / .obj / _canonical.obj / .json / _overlay.jpg
@@ -80,7 +80,7 @@ class Predictor:
         model: a CariFaceModule (eval mode is set here).
         spec: the input the model was trained on (None: defaults with the model's image size).
         detector: None (no detection: given box / landmarks or the whole image), a name
-            ("auto", "dlib_hog", "dlib_mmod", "opencv_haar") or an object with ``detect(rgb) -> (N, 5)``
+            ("accurate", "auto", "dlib_hog", "dlib_mmod", "opencv_haar") or an object with ``detect(rgb) -> (N, 5)``
             (a :class:`~cariface.detect.DetectorChain` also records which of its stages found the face).
         refine_passes: re-crops from the predicted landmarks after the first pass; None: the
             checkpoint's recommendation (``model.predict_refine``; 0 for checkpoints without one:

@@ -140,6 +140,22 @@ def test_auto_chain_on_a_faceless_image_tries_every_stage(monkeypatch, tmp_path)
         make_detector("dlib_mmod")
 
 
+def test_accurate_chain_without_cnn_weights_runs_as_the_hog_stages(monkeypatch, tmp_path):
+    pytest.importorskip("dlib")
+    from cariface.detect import DlibHOG, accurate_chain
+
+    monkeypatch.setenv("CARIFACE_MMOD_MODEL", str(tmp_path / "absent.dat"))
+    chain = make_detector("accurate")
+    assert chain.name == "accurate" and [s.name for s in chain.stages] == ["dlib_hog", "dlib_hog_retry"]
+    assert all(isinstance(s, DlibHOG) for s in chain.stages)
+    assert "absent.dat" in chain.skipped["dlib_mmod"]
+    res = chain.detect_staged(np.full((90, 120, 3), 100, np.uint8))
+    assert res.stage is None and [t["stage"] for t in res.tried] == ["dlib_hog", "dlib_hog_retry"]
+    # weights named explicitly and missing: an error, not a quiet fallback
+    with pytest.raises(FileNotFoundError, match="named.dat"):
+        accurate_chain(mmod=tmp_path / "named.dat")
+
+
 def test_dlib_mmod_finds_a_caricature():
     pytest.importorskip("dlib")
     from cariface.detect import find_mmod_model
@@ -165,3 +181,10 @@ def test_dlib_mmod_finds_a_caricature():
     assert x0 < c[0] < x1 and y0 < c[1] < y1
     chain = make_detector("auto")
     assert [s.name for s in chain.stages] == ["dlib_hog", "dlib_hog_retry", "dlib_mmod"] and not chain.skipped
+    # the accurate chain asks the CNN first and keeps its box; plain HOG (no retry) is its fallback
+    accurate = make_detector("accurate", max_side=320)
+    assert [s.name for s in accurate.stages] == ["dlib_mmod", "dlib_hog"] and not accurate.skipped
+    res = accurate.detect_staged(img)
+    assert res.stage == "dlib_mmod" and [t["stage"] for t in res.tried] == ["dlib_mmod"]
+    np.testing.assert_allclose(res.boxes[0, :4], boxes[0, :4], atol=1.0)
+    assert res.calibration == accurate.stages[0].calibration

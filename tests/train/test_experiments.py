@@ -124,10 +124,15 @@ def test_demo_uses_the_transfer_world_and_augmentation_at_a_smaller_budget(tmp_p
     ex = world["demo"]["exaggeration"]
     assert ex["artist"]["proportions"] > 0 and ex["augmented"]["proportions"] > 0
     assert demo.data.synthetic.num_samples < transfer.data.synthetic.num_samples
-    # both train with context masks and recommend one masked refinement pass to the Predictor
+    # both train with context masks and recommend masked refinement to the Predictor: demo one pass,
+    # transfer (since the twelfth landing, fixed before its 6,500-step run) two
     for cfg in (demo, transfer):
         assert cfg.data.augment.context_p > 0
-        assert check_refine(OmegaConf.to_container(cfg.model.predict_refine)) == {"passes": 1, "context": 1.0}
+    assert check_refine(OmegaConf.to_container(demo.model.predict_refine)) == {"passes": 1, "context": 1.0}
+    assert check_refine(OmegaConf.to_container(transfer.model.predict_refine)) == {"passes": 2, "context": 1.0}
+    # the landmark weight switches half-way, as in the paper's schedule
+    for cfg in (demo, transfer):
+        assert cfg.callbacks.lambda_schedule.switch_step == cfg.trainer.max_steps // 2
     # both decay the rate over their last fifth (docs/sim2real.md)
     from cariface.model.lr_schedule import check_lr_schedule, lr_factor
 

@@ -1,7 +1,7 @@
 """Finding the face in a whole picture: detectors behind one interface and the box-to-crop calibration.
 
     from cariface.detect import make_detector
-    det = make_detector("dlib_hog")          # or "auto", "dlib_mmod", "opencv_haar", or any object with .detect(rgb)
+    det = make_detector("accurate")          # or "auto", "dlib_hog", "dlib_mmod", "opencv_haar", or an object with .detect
     boxes = det.detect(rgb)                  # (N, 5) [x_min, y_min, x_max, y_max, score], best first
     crop_box = det.calibration.landmark_box(boxes[0, :4])   # where the 68 landmarks are expected
 
@@ -10,7 +10,7 @@ See :mod:`cariface.detect.detectors` and :mod:`cariface.detect.calibration`.
 
 from .calibration import BoxCalibration, fit_calibration
 from .detectors import (DETECTORS, DetectorChain, DlibHOG, DlibMMOD, FaceDetector, OpenCVHaar, StagedDetection,
-                        auto_chain, find_mmod_model, make_detector)
+                        accurate_chain, auto_chain, find_mmod_model, make_detector)
 
 __all__ = ["BoxCalibration", "DETECTORS", "DetectorChain", "DlibHOG", "DlibMMOD", "FaceDetector", "OpenCVHaar",
-           "StagedDetection", "auto_chain", "find_mmod_model", "fit_calibration", "make_detector"]
+           "StagedDetection", "accurate_chain", "auto_chain", "find_mmod_model", "fit_calibration", "make_detector"]

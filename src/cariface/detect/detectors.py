@@ -19,6 +19,10 @@ Built in (choice measured in docs/predict.md):
   when its weights are installed (skipped with a logged note when not). Each
   stage keeps its own box calibration, and :meth:`DetectorChain.detect_staged`
   says which stage found the face.
+* ``accurate`` (the predict command's default): the CNN detector first, then
+  HOG (no retry stage); seconds per image, and the detector protocol's best
+  boxes on the development caricatures. Without the CNN weights it runs as
+  ``auto`` does without them.
 * ``opencv_haar``: OpenCV's Viola-Jones frontal cascade
   (``haarcascade_frontalface_default.xml``; from ``cv2.data`` when the wheel
   ships it, else the system's ``opencv-data`` folder, or ``cascade=PATH``).
@@ -342,7 +346,35 @@ def auto_chain(mmod: bool | str | Path = True, max_side: int = 640) -> DetectorC
     return DetectorChain(stages, name="auto", skipped=skipped)
 
 
-DETECTORS = {"dlib_hog": DlibHOG, "dlib_mmod": DlibMMOD, "opencv_haar": OpenCVHaar, "auto": auto_chain}
+def accurate_chain(mmod: str | Path | None = None, max_side: int = 640) -> DetectorChain:
+    """The ``accurate`` detector: dlib's CNN detector first, then dlib HOG; seconds per image.
+
+    The order is by how often a stage's box holds the face, not by cost: on the development
+    caricatures the HOG retry stage of :func:`auto_chain` found three faces the first HOG stage
+    missed, and two of its boxes were half or twice the face (docs/predict.md). Its lower threshold
+    buys recall at the price of such boxes; after the CNN detector has looked, a face that neither it
+    nor plain HOG finds is better served by the whole image. Without the CNN weights the chain is
+    :func:`auto_chain`'s HOG stages (HOG, HOG retry), with the missing stage noted.
+
+    Args:
+        mmod: the CNN weights file; None: :func:`find_mmod_model`, falling back as above with a logged
+            note when they are not installed (a given path that is missing is an error).
+        max_side: images are shrunk to this larger side before each stage.
+    """
+    hog = DlibHOG(max_side=max_side)
+    try:
+        cnn = DlibMMOD(model=mmod, max_side=max_side)
+    except FileNotFoundError as err:
+        if mmod:
+            raise
+        log.info("face detector chain 'accurate' runs as HOG and the HOG retry, without dlib_mmod: %s", err)
+        retry = DlibHOG(max_side=max_side, name="dlib_hog_retry", **HOG_RETRY)
+        return DetectorChain([hog, retry], name="accurate", skipped={"dlib_mmod": str(err)})
+    return DetectorChain([cnn, hog], name="accurate")
+
+
+DETECTORS = {"dlib_hog": DlibHOG, "dlib_mmod": DlibMMOD, "opencv_haar": OpenCVHaar, "auto": auto_chain,
+             "accurate": accurate_chain}
 
 
 def make_detector(spec=None, **kwargs) -> FaceDetector | None:

@@ -1,9 +1,9 @@
 # @package _global_
 # Best synthetic-only recipe for real caricatures on a 2-core CPU machine (budget 2 hours,
-# data generation included; 76 minutes measured, real dev set 10.0 % NME iod at crop 1.2 the way
-# predict runs the checkpoint, 10.7 % in one pass: docs/sim2real.md): the synth-3 world with caricature proportions and clothes, 12,000 samples
+# data generation included; 119 minutes measured, real dev set 9.4 % NME iod at crop 1.2 the way
+# predict runs the checkpoint, 10.3 % in one pass: docs/sim2real.md): the synth-3 world with caricature proportions and clothes, 12,000 samples
 # at 128 px with the real annotators' contour-top convention, an ImageNet-pretrained EfficientNet-Lite0 version of the paper's network with the
-# 2D landmark head and the test-time flip, 5,000 steps of 16 at a constant rate that decays
+# 2D landmark head and the test-time flip, 6,500 steps of 16 at a constant rate that decays
 # linearly over the last fifth, crops whose scale and centre vary, art-filter re-drawings, context masks; the
 # real dev set is logged as real/* at every validation (callbacks.real_transfer).
 #   python -m cariface.train +experiment=transfer
@@ -38,8 +38,8 @@ data:
     rotate: 10.0
     context_p: 0.5         # half the crops painted flat outside a square about the face (cariface.data.context),
     context_keep: [0.9, 1.3]   # squares down to 0.9 x the box, as the refinement pass's mask about a too-small
-                           # first prediction. With the masked refinement pass below, crops 1.0 / 1.2 / 1.4:
-                           # 9.3 / 10.0 / 11.8 % (at p 0.3 and [1.0, 1.3]: 9.6 / 10.2 / 11.5; docs/sim2real.md)
+                           # first prediction. At 5,000 steps with one masked refinement pass, crops 1.0 / 1.2 /
+                           # 1.4: 9.3 / 10.0 / 11.8 % (at p 0.3 and [1.0, 1.3]: 9.6 / 10.2 / 11.5; docs/sim2real.md)
 model:
   encoder:                 # ImageNet-pretrained EfficientNet-Lite0 (weights fetched and verified on first use;
     arch: efficientnet_lite0   # cariface.assets.backbone); it transferred better than ResNet-18 from scratch
@@ -51,8 +51,10 @@ model:
                            # (13.1 against 13.8 % at crop 1.2; at the demo's 400 steps it is the other way round)
   eval_flip: true          # test-time flip: a further 1.1 points on the dev set
   predict_refine:          # what predict does by default with this checkpoint (and real_test/refined/* after
-    passes: 1              # testing): one refinement pass that shows only the predicted landmark box (1.0 x);
-    context: 1.0           # without the mask a refinement pass makes it worse (docs/predict.md)
+    passes: 2              # testing): two refinement passes that show only the predicted landmark box (1.0 x);
+    context: 1.0           # without the mask a refinement pass makes it worse (docs/predict.md). Fixed before
+                           # the 6,500-step run from the 5,000-step model's dev figures (two passes: 9.4 / 9.9 /
+                           # 11.0 %); that run: 9.0 / 9.4 / 10.3 % (one pass 8.9 / 9.5 / 11.1 %)
   pca:
     max_meshes: 1000
   optimizer:
@@ -63,11 +65,11 @@ model:
     final_ratio: 0.05
 trainer:
   accelerator: cpu
-  max_steps: 5000
+  max_steps: 6500
   val_check_interval: 500
   log_every_n_steps: 25
 callbacks:
   lambda_schedule:
-    switch_step: 2500
+    switch_step: 3250
   last_checkpoint:
     every_n_train_steps: 500
