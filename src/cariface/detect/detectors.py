@@ -324,6 +324,11 @@ class DetectorChain:
 HOG_RETRY = {"upsample": 1, "upsample_below": 1 << 30, "threshold": -0.8}
 
 
+def _hog_stages(max_side: int) -> list:
+    """The HOG detector and its :data:`HOG_RETRY` stage, in that order."""
+    return [DlibHOG(max_side=max_side), DlibHOG(max_side=max_side, name="dlib_hog_retry", **HOG_RETRY)]
+
+
 def auto_chain(mmod: bool | str | Path = True, max_side: int = 640) -> DetectorChain:
     """The ``auto`` detector: dlib HOG, HOG with :data:`HOG_RETRY`, then dlib's CNN detector.
 
@@ -333,7 +338,7 @@ def auto_chain(mmod: bool | str | Path = True, max_side: int = 640) -> DetectorC
             (an error when the file is missing: asked for explicitly).
         max_side: images are shrunk to this larger side before each stage.
     """
-    stages = [DlibHOG(max_side=max_side), DlibHOG(max_side=max_side, name="dlib_hog_retry", **HOG_RETRY)]
+    stages = _hog_stages(max_side)
     skipped = {}
     if mmod is True:
         try:
@@ -361,16 +366,14 @@ def accurate_chain(mmod: str | Path | None = None, max_side: int = 640) -> Detec
             note when they are not installed (a given path that is missing is an error).
         max_side: images are shrunk to this larger side before each stage.
     """
-    hog = DlibHOG(max_side=max_side)
     try:
         cnn = DlibMMOD(model=mmod, max_side=max_side)
     except FileNotFoundError as err:
         if mmod:
             raise
         log.info("face detector chain 'accurate' runs as HOG and the HOG retry, without dlib_mmod: %s", err)
-        retry = DlibHOG(max_side=max_side, name="dlib_hog_retry", **HOG_RETRY)
-        return DetectorChain([hog, retry], name="accurate", skipped={"dlib_mmod": str(err)})
-    return DetectorChain([cnn, hog], name="accurate")
+        return DetectorChain(_hog_stages(max_side), name="accurate", skipped={"dlib_mmod": str(err)})
+    return DetectorChain([cnn, DlibHOG(max_side=max_side)], name="accurate")
 
 
 DETECTORS = {"dlib_hog": DlibHOG, "dlib_mmod": DlibMMOD, "opencv_haar": OpenCVHaar, "auto": auto_chain,
