@@ -54,7 +54,7 @@ model:
     passes: 2              # testing): two refinement passes that show only the predicted landmark box (1.0 x);
     context: 1.0           # without the mask a refinement pass makes it worse (docs/predict.md). Fixed before
                            # the 6,500-step run from the 5,000-step model's dev figures (two passes: 9.4 / 9.9 /
-                           # 11.0 %); that run: 9.0 / 9.4 / 10.3 % (one pass 8.9 / 9.5 / 11.1 %)
+                           # 11.0 %); that run: 9.0 / 9.4 / 10.3 % (one masked pass, seen afterwards: 8.9 / 9.5 / 11.1)
   pca:
     max_meshes: 1000
   optimizer:
