@@ -7,7 +7,7 @@ A detector is any object with a ``name`` (str), a ``calibration``
 
 Built in (choice measured in docs/predict.md):
 
-* ``dlib_hog`` (default): dlib's HOG + linear SVM frontal face detector
+* ``dlib_hog`` (the first stage of ``auto``): dlib's HOG + linear SVM frontal face detector
   (``dlib-bin``, a main dependency). Finds more caricatures than Haar here
   at about 0.1 s per image on one core.
 * ``dlib_mmod``: dlib's CNN (max-margin object detection) face detector. Its
