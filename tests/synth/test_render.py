@@ -116,3 +116,35 @@ def test_holes_are_capped():
     assert len(mesh.caps) == 1
     (color, _), _ = _draw(mesh, v, _pose(0, 0, 0, 20.0, 31.5, 31.5), 64)
     assert color[32, 32, 3] == 255 and color[1, 1, 3] == 0
+
+
+def test_each_shading_mode_has_its_own_program_and_ink_is_grey():
+    # the mode is compiled into the program: a wrong mode must not silently fall back to another
+    v = np.array([[-0.4, -0.3, 0.0], [0.45, -0.2, 0.0], [0.0, 0.42, 0.0]])
+    mesh = RenderMesh(v, np.array([[0, 1, 2]]))
+    pose = _pose(0, 0, 0, 70.0, 31.3, 33.6)
+    ext = mesh.extend(v)
+    pix, depth, R = project_points(ext, pose)
+    normals = mesh.vertex_normals(ext) @ R.T
+    paint = np.full((8, 8, 3), (200, 60, 30), np.uint8)
+    uv = np.full((len(ext), 2), 0.5)
+    r = get_renderer()
+    inside = None
+    colours = {}
+    for mode in (0, 1, 2, 3):
+        sh = Shading(mode=mode, ambient=1.0, fill=0.0, spec=0.0)
+        color, aux = r.draw(mesh, pix, depth, normals, uv, paint, sh, (64, 64), aux=mode != 3)
+        inside = color[..., 3] > 0 if inside is None else inside
+        colours[mode] = color[inside][:, :3].astype(int)
+        assert (aux is None) == (mode == 3)
+    assert r.program(0) is not r.program(2) and r.program(0) is r.program(0)
+    assert np.abs(colours[0] - [200, 60, 30]).max() <= 1  # full ambient: the albedo
+    grey = colours[2]
+    assert (grey[:, 0] == grey[:, 1]).all() and (grey[:, 1] == grey[:, 2]).all() and grey.min() >= 254
+    assert np.abs(colours[3] - [200, 60, 30]).max() <= 1  # no noise asked for
+    try:
+        r.program(4)
+    except ValueError as e:
+        assert "mode" in str(e)
+    else:
+        raise AssertionError("mode 4 was accepted")

@@ -37,12 +37,16 @@ void main() {
 }
 """
 
-# Looks share one shader; `mode` picks the shading model so that a single
-# program (compiled once per process) serves every sample.
+# Looks share one shader source; each (mode, aux) pair is compiled once per process
+# with the mode as a constant: with `mode` a uniform, llvmpipe's draws took 1-3 ms longer
+# (of 5-8 ms at 224 px), as if every look paid for all four shading models, the photo
+# noise included. The pixels are the same either way (checked bit for bit).
 _FRAGMENT_SHADER = """
 #version 330
+#define MODE @MODE@
+#define AUX @AUX@
 uniform sampler2D paint;
-uniform int mode;            // 0 smooth painted, 1 cel, 2 ink, 3 photo
+const int mode = MODE;       // 0 smooth painted, 1 cel, 2 ink, 3 photo
 uniform vec3 light_dir;      // towards the light, camera frame
 uniform vec3 light_col;
 uniform vec3 fill_dir;
@@ -58,7 +62,9 @@ in vec3 v_normal;
 in vec2 v_uv;
 in float v_depth;
 layout(location = 0) out vec4 f_color;
+#if AUX
 layout(location = 1) out vec4 f_aux;
+#endif
 
 float hash(vec2 p) {
     p = fract(p * vec2(123.34, 456.21) + seed);
@@ -95,8 +101,10 @@ void main() {
         col = a * (ambient + (1.0 - ambient) * (diff + diff2)) * light_col + sp * light_col;
     }
     f_color = vec4(clamp(col, 0.0, 1.0), 1.0);
+#if AUX
     float luma = dot(albedo, vec3(0.299, 0.587, 0.114));
     f_aux = vec4(v_depth * 0.5 + 0.5, n.z * 0.5 + 0.5, luma, 1.0);
+#endif
 }
 """
 
@@ -205,17 +213,27 @@ class RenderMesh:
 
 
 class Renderer:
-    """A standalone GL context with one shader program; see the module docstring."""
+    """A standalone GL context with one shader program per shading mode; see the module docstring."""
 
     def __init__(self):
         import moderngl
 
         self._mgl = moderngl
         self.ctx = moderngl.create_standalone_context(backend="egl")
-        self.prog = self.ctx.program(vertex_shader=_VERTEX_SHADER, fragment_shader=_FRAGMENT_SHADER)
+        self._progs: dict = {}
         self._fbos: dict = {}
         self._meshes: dict = {}
         self._tex = None
+
+    def program(self, mode: int, aux: bool = True):
+        """The compiled program of shading ``mode`` (0-3), writing the auxiliary buffer or not."""
+        key = (int(mode), bool(aux))
+        if key not in self._progs:
+            if key[0] not in (0, 1, 2, 3):
+                raise ValueError(f"shading mode must be 0, 1, 2 or 3, got {mode!r}")
+            fs = _FRAGMENT_SHADER.replace("@MODE@", str(key[0])).replace("@AUX@", str(int(key[1])))
+            self._progs[key] = self.ctx.program(vertex_shader=_VERTEX_SHADER, fragment_shader=fs)
+        return self._progs[key]
 
     def _fbo(self, width: int, height: int):
         key = (width, height)
@@ -226,18 +244,21 @@ class Renderer:
             self._fbos[key] = self.ctx.framebuffer(color_attachments=[color, aux], depth_attachment=depth)
         return self._fbos[key]
 
-    def _mesh_buffers(self, mesh: RenderMesh, n: int):
+    def _mesh_buffers(self, mesh: RenderMesh, n: int, prog):
+        """The mesh's vertex and index buffers (one pair per mesh) and its vertex array for ``prog``."""
         key = id(mesh)
         entry = self._meshes.get(key)
         if entry is None or entry[0] is not mesh:
             ibo = self.ctx.buffer(mesh.faces.astype("i4").tobytes())
             vbo = self.ctx.buffer(reserve=n * 8 * 4)
-            vao = self.ctx.vertex_array(
-                self.prog, [(vbo, "3f 3f 2f", "in_pos", "in_normal", "in_uv")], index_buffer=ibo
-            )
-            entry = (mesh, vbo, vao)
+            entry = (mesh, vbo, ibo, {})
             self._meshes[key] = entry
-        return entry[1], entry[2]
+        _, vbo, ibo, vaos = entry
+        if id(prog) not in vaos:
+            vaos[id(prog)] = self.ctx.vertex_array(
+                prog, [(vbo, "3f 3f 2f", "in_pos", "in_normal", "in_uv")], index_buffer=ibo
+            )
+        return vbo, vaos[id(prog)]
 
     def _texture(self, paint: np.ndarray):
         h, w = paint.shape[:2]
@@ -290,7 +311,8 @@ class Renderer:
         data[:, 2] = -depth / zmax  # GL keeps the smaller NDC z; ours is nearer when larger
         data[:, 3:6] = normals
         data[:, 6:8] = uv
-        vbo, vao = self._mesh_buffers(mesh, n)
+        p = self.program(shading.mode, aux)
+        vbo, vao = self._mesh_buffers(mesh, n, p)
         vbo.write(data.tobytes())
         tex = self._texture(paint)
         fbo = self._fbo(width, height)
@@ -299,10 +321,7 @@ class Renderer:
         self.ctx.enable(self._mgl.DEPTH_TEST)
         self.ctx.disable(self._mgl.CULL_FACE)
         tex.use(0)
-        p = self.prog
         p["paint"].value = 0
-        for name in ("mode",):
-            p[name].value = int(getattr(shading, name))
         for name in ("fill", "ambient", "spec", "shininess", "levels", "noise_amp", "noise_freq", "seed"):
             if name in p:
                 p[name].value = float(getattr(shading, name))
