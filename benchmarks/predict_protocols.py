@@ -15,7 +15,8 @@ except through the box where that is the protocol):
 * ``whole image, refine N``: no detector at all (the largest N of ``--refine``, at least 1).
 
 ``--refine-context K`` paints every refinement crop outside K x the predicted landmark box
-flat (``Predictor(refine_context=K)``, for models trained with ``augment.context_p``).
+flat (``Predictor(refine_context=K)``, for models trained with ``augment.context_p``);
+``--refine-tol T`` stops an image's refinement once its crop moves by less than T.
 
 Prints a markdown table: protocol, faces found, images scored, mean and median NME iod;
 then, per detector, which stage found how many faces and the seconds per image each stage took
@@ -41,6 +42,9 @@ def main(argv=None) -> None:
     ap.add_argument("--detectors", nargs="+", default=["accurate", "auto"])
     ap.add_argument("--refine-context", type=float, default=None, metavar="K",
                     help="refinement crops show only K x the predicted landmark box (Predictor.refine_context)")
+    ap.add_argument("--refine-tol", type=float, default=None, metavar="T",
+                    help="stop refining an image once its crop moves by less than T (Predictor.refine_tol; "
+                         "each N of --refine is then the most)")
     ap.add_argument("--per-image", default=None, metavar="CSV",
                     help="also write each image's NME iod and crop side / ground-truth box side per protocol")
     args = ap.parse_args(argv)
@@ -55,7 +59,8 @@ def main(argv=None) -> None:
     gt_boxes = [np.r_[g.min(0), g.max(0)] for g in gts]
     names = [Path(r.image_path).name for r in recs]
     print(f"{len(recs)} labelled images in {args.root} ({len(skipped)} unreadable, left out); checkpoint {args.ckpt}")
-    plain = Predictor.from_checkpoint(args.ckpt, refine_passes=0, refine_context=args.refine_context)
+    plain = Predictor.from_checkpoint(args.ckpt, refine_passes=0, refine_context=args.refine_context,
+                                      refine_tol=args.refine_tol)
     rows, stages, per_image = [], {}, {}
     gt_side = np.array([max(b[2] - b[0], b[3] - b[1]) for b in gt_boxes])
 
@@ -71,7 +76,8 @@ def main(argv=None) -> None:
         preds = plain.predict_batch(rgbs, boxes=gt_boxes, refine_passes=r)
         score("gt box" + (f" + refine {r}" if r else ""), preds, time.perf_counter() - t)
     for d in args.detectors:
-        det = Predictor.from_checkpoint(args.ckpt, detector=d, refine_context=args.refine_context)
+        det = Predictor.from_checkpoint(args.ckpt, detector=d, refine_context=args.refine_context,
+                                        refine_tol=args.refine_tol)
         for r in args.refine:
             t = time.perf_counter()
             preds = det.predict_batch(rgbs, refine_passes=r)

@@ -12,7 +12,8 @@ Face finding, per image: given landmarks (crop around them, the training rule), 
 given box (same rule on the box), else the detector's best box mapped to the expected
 landmark box by the detector's calibration, else the whole image (a pre-cropped face;
 ``box_source == "whole_image"``). Then ``refine_passes`` times: re-crop around the
-predicted landmarks and predict again (not for given landmarks); with ``refine_context``
+predicted landmarks and predict again (not for given landmarks; with ``refine_tol``, until
+the crop stops moving); with ``refine_context``
 the refinement crops show only a square of that many times the predicted landmark box,
 the rest painted flat (:mod:`cariface.data.context`), so hair, bodies and backgrounds
 cannot pull the face off its place.
@@ -33,7 +34,7 @@ import torch
 from cariface import __version__
 from cariface.data.crop import make_crop, square_from_box, square_from_landmarks, uncrop_landmarks, warp_crop
 from cariface.data.formats import IMAGE_SUFFIXES, read_image, to_rgb8
-from cariface.data.inference import refinement_crop
+from cariface.data.inference import refine
 from cariface.data.transforms import to_tensor
 from cariface.detect import make_detector
 from cariface.model.input_spec import InputSpec, check_refine, recommended_refine
@@ -88,6 +89,10 @@ class Predictor:
         refine_context: None (refinement crops as they are) or the kept square / the predicted
             landmark box's larger side in refinement passes (e.g. 1.0; the model should have been
             trained with ``augment.context_p`` > 0); "checkpoint": the checkpoint's recommendation.
+        refine_tol: None (all ``refine_passes`` run) or stop refining an image once its crop moves by
+            less than this (:func:`cariface.data.crop.crop_change`, e.g. 0.01: 1 % of the crop side)
+            from the second refinement on; "checkpoint": the checkpoint's recommendation.
+            ``Prediction.passes`` says how many passes each image had.
         device: where the network runs.
         checkpoint: path recorded in the JSON output.
         crop_scale: override the checkpoint's crop side / landmark-box side (None: as trained).
@@ -95,7 +100,7 @@ class Predictor:
 
     def __init__(self, model, spec: InputSpec | None = None, detector=None, refine_passes: int | None = None,
                  device: str | torch.device = "cpu", checkpoint: str | None = None, crop_scale: float | None = None,
-                 refine_context: float | str | None = "checkpoint"):
+                 refine_context: float | str | None = "checkpoint", refine_tol: float | str | None = "checkpoint"):
         import dataclasses
 
         self.device = torch.device(device)
@@ -115,8 +120,13 @@ class Predictor:
                 raise ValueError(f"refine_context must be None, a kept-square scale > 0 or 'checkpoint', "
                                  f"got {refine_context!r}")
             refine_context = rec["context"]
-        chosen = check_refine({"passes": refine_passes, "context": refine_context}, "refine_")
+        if isinstance(refine_tol, str):
+            if refine_tol != "checkpoint":
+                raise ValueError(f"refine_tol must be None, a crop change in (0, 1) or 'checkpoint', got {refine_tol!r}")
+            refine_tol = rec["tol"]
+        chosen = check_refine({"passes": refine_passes, "context": refine_context, "tol": refine_tol}, "refine_")
         self.refine_passes, self.refine_context = chosen["passes"], chosen["context"]
+        self.refine_tol = chosen["tol"]
         self.checkpoint = None if checkpoint is None else str(checkpoint)
         self.image_size = int(self.spec.image_size)
         self.faces = self.model.faces.cpu().numpy()
@@ -180,23 +190,14 @@ class Predictor:
         return {"vertices": out["vertices"], "pose": out["pose"], "ids": out["landmark_ids"], "landmarks": lm}
 
     def _predict_crops(self, images: Sequence[np.ndarray], crops: list[np.ndarray], passes: Sequence[int]):
-        """Run the first pass and the refinement passes for many images at once; returns (crops, network outputs)."""
+        """Run the first pass and the refinement passes for many images at once.
+
+        Returns (crops, network outputs, passes each image had)."""
         crops = [np.asarray(c, dtype=np.float64) for c in crops]
         x = torch.stack([self._crop_tensor(im, c) for im, c in zip(images, crops)])
         net = self.run_network(x)
-        for p in range(1, max(passes, default=1)):
-            todo = [i for i, n in enumerate(passes) if n > p]
-            lm = uncrop_landmarks(net["landmarks"][todo].double().cpu().numpy(), np.stack([crops[i] for i in todo]))
-            xs = []
-            for j, i in enumerate(todo):
-                x, crops[i] = refinement_crop(images[i], lm[j], self.image_size, self.spec.crop_scale,
-                                              self.spec.border, self.refine_context)
-                xs.append(x)
-            again = self.run_network(torch.stack(xs))
-            for key in net:
-                net[key] = net[key].clone()
-                net[key][todo] = again[key]
-        return crops, net
+        return refine(images, crops, net, passes, self.run_network, self.image_size, self.spec.crop_scale,
+                      self.spec.border, self.refine_context, self.refine_tol)
 
     def _assemble(self, rgb, crop, net, i, box, source, info, passes) -> Prediction:
         lm_crop = net["landmarks"][i].double().cpu().numpy()
@@ -209,6 +210,8 @@ class Predictor:
         extra["input"] = self.spec.to_dict()
         if passes > 1 and self.refine_context is not None:
             extra["refine_context"] = self.refine_context
+        if self.refine_tol is not None and self.refine_passes > 0:
+            extra["refine_tol"] = self.refine_tol
         extra["cariface_version"] = __version__
         return Prediction(
             landmarks=uncrop_landmarks(lm_crop, crop), vertices=verts, pose=pose, crop=np.asarray(crop, float),
@@ -261,8 +264,8 @@ class Predictor:
 
     def _finish(self, rgbs, firsts, refine_passes) -> list[Prediction]:
         passes = [self._passes(f[2], refine_passes) for f in firsts]
-        crops, net = self._predict_crops(rgbs, [f[0] for f in firsts], passes)
-        return [self._assemble(rgb, crops[i], net, i, f[1], f[2], f[3], passes[i])
+        crops, net, used = self._predict_crops(rgbs, [f[0] for f in firsts], passes)
+        return [self._assemble(rgb, crops[i], net, i, f[1], f[2], f[3], used[i])
                 for i, (rgb, f) in enumerate(zip(rgbs, firsts))]
 
     def predict_folder(self, folder: str | Path | Sequence[Path], batch_size: int = 8, num_workers: int = 0,

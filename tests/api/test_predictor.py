@@ -236,7 +236,30 @@ def test_checkpoint_recommends_the_refinement(predictor, tmp_path):
     with pytest.raises(ValueError, match="'checkpoint'"):
         Predictor.from_checkpoint(ckpt, refine_context="auto")
     for bad, match in (({"passes": -1}, "passes"), ({"passes": 1.5}, "passes"), ({"context": 0}, "context"),
-                       ({"context": float("nan")}, "context"), ({"steps": 1}, "unknown")):
+                       ({"context": float("nan")}, "context"), ({"steps": 1}, "unknown"), ({"tol": 0}, "tol"),
+                       ({"tol": 1.5}, "tol")):
         with pytest.raises(ValueError, match=match):
             check_refine(bad)
-    assert check_refine(None) == {"passes": 0, "context": None}
+    assert check_refine(None) == {"passes": 0, "context": None, "tol": None}
+
+
+def test_refinement_until_the_crop_settles(tmp_path):
+    """predict_refine.tol: a huge tolerance stops after one refinement, none runs every allowed pass."""
+    from cariface import Predictor
+
+    from .conftest import IMAGE_SIZE, tiny_checkpoint
+
+    ckpt = tiny_checkpoint(tmp_path / "tol.ckpt", image_size=IMAGE_SIZE, steps=1,
+                           predict_refine={"passes": 4, "context": 1.0, "tol": 0.9})
+    rec = Predictor.from_checkpoint(ckpt)
+    assert (rec.refine_passes, rec.refine_context, rec.refine_tol) == (4, 1.0, 0.9)
+    img = face_picture(100, 140, seed=3)
+    box = np.array([30.0, 20.0, 100.0, 90.0])
+    out = rec.predict(img, box=box)
+    assert out.passes == 2 and out.info["refine_tol"] == 0.9
+    once = Predictor.from_checkpoint(ckpt, refine_passes=1, refine_tol=None).predict(img, box=box)
+    np.testing.assert_allclose(out.landmarks, once.landmarks)
+    every = Predictor.from_checkpoint(ckpt, refine_tol=None).predict(img, box=box)
+    assert every.passes == 5 and "refine_tol" not in every.info
+    with pytest.raises(ValueError, match="refine_tol"):
+        Predictor.from_checkpoint(ckpt, refine_tol=-0.1)

@@ -41,3 +41,61 @@ def test_obj_vertex_files(tmp_path):
     np.testing.assert_allclose(read_vertices(tmp_path / "m.obj", 7), v, atol=1e-6)
     with pytest.raises(ValueError, match="m.obj"):
         read_vertices(tmp_path / "m.obj", 8)
+
+
+def test_crop_change_is_the_centre_shift_or_the_log_size_change():
+    from cariface.data.crop import crop_change, make_crop
+
+    a = make_crop(100.0, 50.0, 80.0, 64)
+    assert crop_change(a, a) == 0.0
+    np.testing.assert_allclose(crop_change(a, make_crop(104.0, 50.0, 80.0, 64)), 4 / 80)
+    np.testing.assert_allclose(crop_change(a, make_crop(100.0, 49.0, 88.0, 64)), np.log(1.1))
+    both = crop_change(np.stack([a, a]), np.stack([make_crop(100.0, 58.0, 80.0, 64), a]))
+    np.testing.assert_allclose(both, [0.1, 0.0])
+
+
+def test_refine_stops_an_image_once_its_crop_stops_moving():
+    """Three pictures: one whose model is exact (its crop is still after one refinement), one whose
+    model always puts the face 5 % of the crop off-centre (it never settles), one without refinement."""
+    from cariface.data.crop import crop_landmarks, make_crop
+    from cariface.data.inference import refine
+    from cariface.data.transforms import IMAGENET_MEAN, IMAGENET_STD
+
+    S = 32
+    rng = np.random.default_rng(0)
+    shape = rng.uniform(-20, 20, (68, 2))
+    truth = shape + [100.0, 90.0]
+    images = [np.full((200, 200, 3), v, np.uint8) for v in (0, 120, 240)]
+    crops = [make_crop(80.0, 110.0, 70.0, S) for _ in images]
+    calls = []
+
+    def run(x):
+        # which picture a crop shows, from its flat grey level (the images are constant)
+        level = (x[:, 0].mean((1, 2)) * IMAGENET_STD[0] + IMAGENET_MEAN[0]) * 255
+        out = []
+        for v in level.tolist():
+            i = int(round(v / 120))
+            if i == 0:
+                out.append(crop_landmarks(truth, crops[0]))
+            else:
+                centred = shape * crops[i][3] + S / 2 - 0.5
+                out.append(centred + 0.05 * S)  # off by 5 % of the crop side, whatever the crop
+        calls.append(len(out))
+        return {"landmarks": torch.as_tensor(np.stack(out))}
+
+    net = run(torch.stack([torch.zeros(3, S, S) + (v - IMAGENET_MEAN[0] * 255) / (IMAGENET_STD[0] * 255)
+                           for v in (0.0, 120.0, 240.0)]))
+    crops, net, used = refine(images, crops, net, [6, 6, 1], run, S, 1.2, "replicate", None, tol=0.01)
+    assert used == [2, 6, 1]
+    # the exact picture's crop is the training rule around its true landmarks
+    from cariface.data.crop import square_from_landmarks
+
+    np.testing.assert_allclose(crops[0], make_crop(*square_from_landmarks(truth, 1.2), S))
+    assert calls == [3, 2, 1, 1, 1, 1]
+    # without a tolerance every allowed pass runs
+    crops2 = [make_crop(80.0, 110.0, 70.0, S) for _ in images]
+    crops[:] = crops2  # `run` reads the list refine updates
+    calls.clear()
+    _, _, used = refine(images, crops, {k: v.clone() for k, v in net.items()}, [6, 6, 1], run, S, 1.2,
+                        "replicate", None, tol=None)
+    assert used == [6, 6, 1]

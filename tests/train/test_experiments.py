@@ -125,11 +125,11 @@ def test_demo_uses_the_transfer_world_and_augmentation_at_a_smaller_budget(tmp_p
     assert ex["artist"]["proportions"] > 0 and ex["augmented"]["proportions"] > 0
     assert demo.data.synthetic.num_samples < transfer.data.synthetic.num_samples
     # both train with context masks and recommend masked refinement to the Predictor: demo one pass,
-    # transfer (since the twelfth landing, fixed before its 6,500-step run) two
+    # transfer (since the fourteenth landing) up to six, until the crop settles
     for cfg in (demo, transfer):
         assert cfg.data.augment.context_p > 0
-    assert check_refine(OmegaConf.to_container(demo.model.predict_refine)) == {"passes": 1, "context": 1.0}
-    assert check_refine(OmegaConf.to_container(transfer.model.predict_refine)) == {"passes": 2, "context": 1.0}
+    assert check_refine(OmegaConf.to_container(demo.model.predict_refine)) == {"passes": 1, "context": 1.0, "tol": None}
+    assert check_refine(OmegaConf.to_container(transfer.model.predict_refine)) == {"passes": 6, "context": 1.0, "tol": 0.01}
     # the landmark weight switches half-way, as in the paper's schedule
     for cfg in (demo, transfer):
         assert cfg.callbacks.lambda_schedule.switch_step == cfg.trainer.max_steps // 2

@@ -76,7 +76,7 @@ class RealTransfer(L.Callback):
     def _score(self, pl_module, scale: float, prefix: str, refine: tuple | None = None
                ) -> tuple[dict[str, float], np.ndarray]:
         """Figures and per-image NME iod at one crop scale; ``refine``: None (one pass) or
-        (input spec, original pictures, passes, context) for the Predictor's refinement."""
+        (input spec, original pictures, passes, context, tol) for the Predictor's refinement."""
         import torch
 
         from cariface.eval.metrics import landmark_errors
@@ -90,8 +90,9 @@ class RealTransfer(L.Callback):
                 if refine is None:
                     pred = predict_real(pl_module, real, self.batch_size)
                 else:
-                    spec, originals, passes, context = refine
-                    pred = refined_predictions(pl_module, spec, real, originals, passes, context, self.batch_size)
+                    spec, originals, passes, context, tol = refine
+                    pred = refined_predictions(pl_module, spec, real, originals, passes, context, self.batch_size,
+                                               refine_tol=tol)
         finally:
             pl_module.train(was_training)
         return real_figures(pred, real.gt, prefix), landmark_errors(pred, real.gt)["nme_iod"]
@@ -139,5 +140,6 @@ class RealTransfer(L.Callback):
         # every scale's set holds the same images in the same order
         originals = read_originals(self.folder, self._set(pl_module, self.test_scales[0]).names)
         self._sweep(pl_module, "real_test/refined/", self.test_errors_refined,
-                    f"{rec['passes']} refinement pass(es), context {rec['context']}",
-                    (spec, originals, rec["passes"], rec["context"]))
+                    f"{rec['passes']} refinement pass(es), context {rec['context']}"
+                    + ("" if rec["tol"] is None else f", stop below a crop change of {rec['tol']:g}"),
+                    (spec, originals, rec["passes"], rec["context"], rec["tol"]))

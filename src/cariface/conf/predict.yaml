@@ -12,6 +12,8 @@ refine_passes: null        # re-crops from the predicted landmarks after the fir
                            # model.predict_refine, 0 for checkpoints without one; docs/predict.md)
 refine_context: checkpoint # in refinement passes, paint outside this x the predicted landmark box flat (e.g. 1.0,
                            # for models trained with data.augment.context_p > 0; null: no mask; cariface.data.context)
+refine_tol: checkpoint     # stop refining an image once its crop moves by less than this (e.g. 0.01 = 1 % of the
+                           # crop side; refine_passes is then the most; null: every pass runs)
 box: null                  # [x_min, y_min, x_max, y_max] px: your own face box (single image input)
 landmarks: null            # a 68-line "x y" file to crop around (single image input)
 redo: false                # predict again images whose NAME.json exists

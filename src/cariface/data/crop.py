@@ -112,6 +112,19 @@ def make_crop(cx: float, cy: float, side: float, out_size: int = 224) -> np.ndar
     return np.array([cx - side / 2, cy - side / 2, side, out_size / side], dtype=np.float64)
 
 
+def crop_change(old: np.ndarray, new: np.ndarray) -> np.ndarray:
+    """How far a crop moved: the larger of its centre's shift / the old side and |log(new side / old side)|.
+
+    Args:
+        old, new: (..., 4) crops ``[x0, y0, side, scale]``.
+    Returns:
+        (...) float64, unitless (0.01: the centre moved 1 % of the side, or the side changed by about 1 %).
+    """
+    a, b = np.asarray(old, dtype=np.float64), np.asarray(new, dtype=np.float64)
+    shift = np.abs((b[..., :2] + b[..., 2:3] / 2) - (a[..., :2] + a[..., 2:3] / 2)).max(-1) / a[..., 2]
+    return np.maximum(shift, np.abs(np.log(b[..., 2] / a[..., 2])))
+
+
 def crop_matrix(crop: np.ndarray) -> np.ndarray:
     """Affine map from original-image pixels to crop pixels.
 

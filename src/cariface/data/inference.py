@@ -98,3 +98,50 @@ def refinement_crop(rgb: np.ndarray, landmarks: np.ndarray, image_size: int, cro
     if context is not None:
         img = mask_outside_landmarks(img, crop_landmarks(lm, crop), float(context))
     return to_tensor(img), crop
+
+
+def refine(images, crops: list[np.ndarray], net: dict, passes, run, image_size: int, crop_scale: float,
+           border: str = "replicate", context: float | None = None, tol: float | None = None):
+    """Refinement passes for a batch of pictures: re-crop around the predicted landmarks, predict again.
+
+    Args:
+        images: N (H, W, 3) uint8 RGB originals.
+        crops: N (4,) crops of the pass that made ``net`` (replaced in place by the refinement crops).
+        net: the first pass's outputs, a dict of (N, ...) tensors with ``landmarks`` (N, 68, 2) crop px.
+        passes: N ints, the network passes each picture may have (1 + its refinements).
+        run: (B, 3, S, S) normalised crops -> a dict with ``net``'s keys.
+        image_size, crop_scale, border, context: :func:`refinement_crop`'s.
+        tol: None (every allowed pass runs) or a convergence test: from the second refinement on,
+            a picture whose next crop moved by less than ``tol`` (:func:`cariface.data.crop.crop_change`)
+            from its last refinement crop stops there (its next pass would see almost the same crop).
+    Returns:
+        (crops, net, used): the last crops, the outputs of each picture's last pass and (N,) int the
+        passes each picture had.
+    """
+    from .crop import crop_change, uncrop_landmarks
+
+    used = [1] * len(crops)
+    active = [n > 1 for n in passes]
+    for p in range(1, max(passes, default=1)):
+        todo = [i for i, n in enumerate(passes) if n > p and active[i]]
+        if not todo:
+            break
+        lm = uncrop_landmarks(net["landmarks"][todo].double().cpu().numpy(), np.stack([crops[i] for i in todo]))
+        keep, xs = [], []
+        for j, i in enumerate(todo):
+            x, crop = refinement_crop(images[i], lm[j], image_size, crop_scale, border, context)
+            if tol is not None and p > 1 and float(crop_change(crops[i], crop)) < tol:
+                active[i] = False  # converged: the last pass's outputs stay
+                continue
+            keep.append(i)
+            xs.append(x)
+            crops[i] = crop
+        if not keep:
+            break
+        again = run(torch.stack(xs))
+        for key in net:
+            net[key] = net[key].clone()
+            net[key][keep] = again[key]
+        for i in keep:
+            used[i] += 1
+    return crops, net, used

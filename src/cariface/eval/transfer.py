@@ -138,43 +138,47 @@ def read_originals(folder: str | Path, names: list[str]) -> list[np.ndarray]:
 
 
 def refined_predictions(model, spec, real: RealSet, images: list[np.ndarray], refine_passes: int,
-                        refine_context: float | None, batch_size: int = 16) -> np.ndarray:
+                        refine_context: float | None, batch_size: int = 16, refine_tol: float | None = None
+                        ) -> np.ndarray:
     """(N, 68, 2) image-px landmarks after refinement passes, as :class:`cariface.api.Predictor` runs them.
 
     The first pass sees ``real``'s crops (``crop_scale`` x the ground-truth box, the sweep's
     variable); each refinement re-crops with the checkpoint's own rule (``spec.crop_scale``)
-    around the predicted landmarks (:func:`cariface.data.inference.refinement_crop`, the
-    Predictor's), as for a detector's box. ``images``: (H, W, 3) uint8 RGB originals, in
-    ``real``'s order.
+    around the predicted landmarks (:func:`cariface.data.inference.refine`, the Predictor's
+    loop, with its ``refine_tol`` stop), as for a detector's box. ``images``: (H, W, 3) uint8
+    RGB originals, in ``real``'s order.
     """
     import torch
 
     from cariface.data.crop import uncrop_landmarks
-    from cariface.data.inference import refinement_crop
+    from cariface.data.inference import refine
 
-    lm = predict_real(model, real, batch_size)
     device = next(model.parameters()).device
-    for _ in range(int(refine_passes)):
-        xs, crops = zip(*(refinement_crop(im, p, int(spec.image_size), float(spec.crop_scale), spec.border,
-                                          refine_context) for im, p in zip(images, lm)))
-        x = torch.stack(xs)
-        with torch.no_grad():
-            out = [model.eval_landmarks(x[i:i + batch_size].to(device))[1].double().cpu().numpy()
-                   for i in range(0, len(x), batch_size)]
-        lm = uncrop_landmarks(np.concatenate(out), np.stack(crops))
-    return lm
+
+    @torch.no_grad()
+    def run(x):
+        out = [model.eval_landmarks(x[i:i + batch_size].to(device))[1].cpu() for i in range(0, len(x), batch_size)]
+        return {"landmarks": torch.cat(out)}
+
+    n = len(real.names)
+    if n == 0:
+        return np.zeros((0, 68, 2))
+    net = run(real.images)
+    crops, net, _ = refine(images, [c.copy() for c in real.crops], net, [1 + int(refine_passes)] * n, run,
+                           int(spec.image_size), float(spec.crop_scale), spec.border, refine_context, refine_tol)
+    return uncrop_landmarks(net["landmarks"].double().numpy(), np.stack(crops))
 
 
 def score_checkpoint(ckpt: str | Path, folder: str | Path, scales=(1.0, 1.2, 1.4), device: str = "cpu",
                      max_images: int | None = None, head_points: str | None = None,
                      flip: bool | None = None, refine_passes: int = 0,
-                     refine_context: float | None = None) -> dict[str, Any]:
+                     refine_context: float | None = None, refine_tol: float | None = None) -> dict[str, Any]:
     """Score a checkpoint on a real folder at several crop scales (the Predictor's path).
 
     ``head_points`` ("inner" | "all") overrides which points a model with the landmark
     head takes from it (``model.landmark_head.points``); ``flip`` overrides the test-time
     flip (``model.eval_flip``). None keeps the checkpoint's setting. ``refine_passes`` and
-    ``refine_context``: the Predictor's refinement after the first crop
+    ``refine_context`` (and ``refine_tol``): the Predictor's refinement after the first crop
     (:func:`refined_predictions`); the crop scales are then those of the first pass.
 
     Returns:
@@ -203,7 +207,8 @@ def score_checkpoint(ckpt: str | Path, folder: str | Path, scales=(1.0, 1.2, 1.4
 
                 spec = InputSpec.from_checkpoint(load_checkpoint(ckpt))
                 originals = read_originals(folder, real.names)
-            pred = refined_predictions(model, spec, real, originals, int(refine_passes), refine_context)
+            pred = refined_predictions(model, spec, real, originals, int(refine_passes), refine_context,
+                                       refine_tol=refine_tol)
         else:
             pred = predict_real(model, real)
         res["scales"][float(s)] = real_figures(pred, real.gt, "")
@@ -288,14 +293,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--refine", type=int, default=0, help="Predictor refinement passes after the first crop")
     ap.add_argument("--refine-context", type=float, default=None,
                     help="refinement crops show only this x the predicted landmark box (cariface.data.context)")
+    ap.add_argument("--refine-tol", type=float, default=None,
+                    help="stop refining an image once its crop moves by less than this (e.g. 0.01; "
+                         "--refine is then the most passes)")
     args = ap.parse_args(argv)
     if not Path(args.folder).is_dir():
         raise SystemExit(f"real folder not found: {args.folder}")
     res = score_checkpoint(args.ckpt, args.folder, args.scales, max_images=args.max_images, head_points=args.head_points,
                            flip=None if args.flip is None else args.flip == "on", refine_passes=args.refine,
-                           refine_context=args.refine_context)
+                           refine_context=args.refine_context, refine_tol=args.refine_tol)
     n = len(res["names"])
     how = f", {args.refine} refinement pass(es), context {args.refine_context}" if args.refine else ""
+    if args.refine and args.refine_tol is not None:
+        how += f", stopping once the crop moves by < {args.refine_tol:g}"
     print(f"{args.ckpt}: {n} real images scored, 0 skipped ({args.folder}; first crop from the ground-truth box{how})")
     print(format_table(res))
     print(f"mean-shape baseline (template's frontal landmarks in the ground-truth box): "

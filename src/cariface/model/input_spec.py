@@ -101,16 +101,18 @@ class InputSpec:
                 "crop_mode": self.crop_mode, "border": self.border}
 
 
-REFINE_DEFAULTS = {"passes": 0, "context": None}
+REFINE_DEFAULTS = {"passes": 0, "context": None, "tol": None}
 
 
 def check_refine(refine: dict | None, prefix: str = "model.predict_refine.") -> dict:
     """Refinement settings, checked: a recipe's recommendation or a Predictor's own.
 
     Args:
-        refine: None (no refinement) or ``{"passes": int >= 0, "context": None | float > 0}``:
-            re-crops from the predicted landmarks after the first pass, and the kept square
-            / predicted landmark box in those passes (:func:`cariface.data.inference.refinement_crop`).
+        refine: None (no refinement) or ``{"passes": int >= 0, "context": None | float > 0,
+            "tol": None | float in (0, 1)}``: re-crops from the predicted landmarks after the first
+            pass (at most ``passes``; with ``tol``, fewer once the crop stops moving by ``tol``),
+            and the kept square / predicted landmark box in those passes
+            (:func:`cariface.data.inference.refine`).
         prefix: what the error messages put before ``passes`` / ``context`` (the caller's names).
     Returns:
         a plain dict with both keys.
@@ -127,7 +129,12 @@ def check_refine(refine: dict | None, prefix: str = "model.predict_refine.") -> 
         if isinstance(ctx, bool) or not (np.isfinite(float(ctx)) and float(ctx) > 0):
             raise ValueError(f"{prefix}context must be null or a kept-square scale > 0, got {ctx!r}")
         ctx = float(ctx)
-    return {"passes": int(passes), "context": ctx}
+    tol = d["tol"]
+    if tol is not None:
+        if isinstance(tol, bool) or not (np.isfinite(float(tol)) and 0 < float(tol) < 1):
+            raise ValueError(f"{prefix}tol must be null or a crop change in (0, 1), got {tol!r}")
+        tol = float(tol)
+    return {"passes": int(passes), "context": ctx, "tol": tol}
 
 
 def recommended_refine(hparams) -> dict:

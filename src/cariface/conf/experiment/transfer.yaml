@@ -51,10 +51,12 @@ model:
                            # (13.1 against 13.8 % at crop 1.2; at the demo's 400 steps it is the other way round)
   eval_flip: true          # test-time flip: a further 1.1 points on the dev set
   predict_refine:          # what predict does by default with this checkpoint (and real_test/refined/* after
-    passes: 2              # testing): two refinement passes that show only the predicted landmark box (1.0 x);
-    context: 1.0           # without the mask a refinement pass makes it worse (docs/predict.md). Fixed before
-                           # the 6,500-step run from the 5,000-step model's dev figures (two passes: 9.4 / 9.9 /
-                           # 11.0 %); that run: 9.0 / 9.4 / 10.3 % (one masked pass, seen afterwards: 8.9 / 9.5 / 11.1)
+    passes: 6              # testing): refinement passes that show only the predicted landmark box (1.0 x;
+    context: 1.0           # without the mask a refinement pass makes it worse, docs/predict.md), until the
+    tol: 0.01              # crop moves by less than 1 % of its side (at most 6). Chosen from how far the crops
+                           # move pass to pass on the dev pictures, no label used (docs/sim2real.md, "Refining
+                           # until the crop settles"); the 6,500-step model: 9.2 / 9.5 / 10.1 % at crops
+                           # 1.0 / 1.2 / 1.4 (two passes, the earlier rule: 9.0 / 9.4 / 10.3)
   pca:
     max_meshes: 1000
   optimizer:

@@ -34,6 +34,7 @@ eval_flip: false           # label-free landmarks averaged with the mirrored cro
 predict_refine:            # what the recipe recommends to the Predictor (stored in the checkpoint; predict's
   passes: 0                # refine_passes / refine_context override it): re-crops from the predicted landmarks,
   context: null            # and the kept square / their box in those passes (null: no mask). docs/predict.md
+  tol: null                # stop an image's refinement once its crop moves by less than this (null: all passes)
 landmark_head:             # 2D heat-map head on the encoder's stride-8/16 maps (cariface.model.landmark_head;
   enabled: false           # a sim-to-real switch, not the paper's): soft-argmax landmarks trained on the 2D labels
   weight: 1.0              # of its loss (mean distance / crop side) beside E_ver and E_lan

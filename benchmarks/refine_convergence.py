@@ -1,0 +1,72 @@
+"""How far the refinement crop moves from one pass to the next: the label-free evidence for ``refine_tol``.
+
+    .venv/bin/python benchmarks/refine_convergence.py --ckpt CKPT [--root DIR] [--passes 8] [--scales 1.0 1.2 1.4]
+
+For each first-crop scale (the crop from ``scale`` x the box of the folder's landmark
+files, the box protocol's first pass), runs ``--passes`` masked refinements
+(``--context``, default the checkpoint's or 1.0) and prints, for each pair of consecutive
+refinement crops, the median, 90th percentile and largest
+:func:`cariface.data.crop.crop_change` over the pictures, and the share of pictures below
+1 % and 0.5 %. No error is computed: the landmark files give the first box and nothing
+else, so a tolerance and a pass limit chosen from this table do not look at how good the
+landmarks are.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--ckpt", required=True)
+    ap.add_argument("--root", default=str(REPO.parent / "shared/reference/caricature_data_dev"))
+    ap.add_argument("--passes", type=int, default=8, help="refinement passes to run")
+    ap.add_argument("--scales", type=float, nargs="+", default=[1.0, 1.2, 1.4])
+    ap.add_argument("--context", type=float, default=None,
+                    help="kept square / predicted landmark box in refinements (default: the checkpoint's, else 1.0)")
+    args = ap.parse_args(argv)
+    if args.passes < 2:
+        raise SystemExit("--passes must be at least 2 (the first refinement has no earlier refinement crop)")
+
+    import torch
+
+    from cariface.data.crop import crop_change, uncrop_landmarks
+    from cariface.data.inference import refinement_crop
+    from cariface.eval.transfer import load_real_set, read_originals
+    from cariface.model.checkpoint import load_checkpoint, load_module
+    from cariface.model.input_spec import InputSpec, recommended_refine
+
+    model = load_module(args.ckpt, map_location="cpu").eval()
+    spec = InputSpec.from_checkpoint(load_checkpoint(args.ckpt))
+    ctx = args.context if args.context is not None else (recommended_refine(model.hparams)["context"] or 1.0)
+    print(f"{args.ckpt}: refinement crops masked at {ctx:g} x the predicted landmark box; crop change in % of the side")
+    print("| first crop | refinement k+1 vs k | median | 90th pct | max | share < 1 % | share < 0.5 % |")
+    print("| ---: | --- | ---: | ---: | ---: | ---: | ---: |")
+    for s in args.scales:
+        real = load_real_set(args.root, int(model.hparams.image_size), float(s))
+        images = read_originals(args.root, real.names)
+        with torch.no_grad():
+            lm = uncrop_landmarks(model.eval_landmarks(real.images)[1].double().numpy(), real.crops)
+        prev = None
+        for k in range(args.passes):
+            xs, crops = zip(*(refinement_crop(im, p, int(spec.image_size), float(spec.crop_scale), spec.border, ctx)
+                              for im, p in zip(images, lm)))
+            crops = np.stack(crops)
+            if prev is not None:
+                d = 100 * crop_change(prev, crops)
+                print(f"| {s:g} | {k + 1} vs {k} | {np.median(d):.2f} | {np.percentile(d, 90):.2f} | {d.max():.2f} "
+                      f"| {(d < 1).mean():.2f} | {(d < 0.5).mean():.2f} |")
+            prev = crops
+            with torch.no_grad():
+                lm = uncrop_landmarks(model.eval_landmarks(torch.stack(xs))[1].double().numpy(), crops)
+    print(f"{len(real.names)} pictures per scale")
+
+
+if __name__ == "__main__":
+    main()
