@@ -7,7 +7,9 @@ files, the box protocol's first pass), runs ``--passes`` masked refinements
 (``--context``, default the checkpoint's or 1.0) and prints, for each pair of consecutive
 refinement crops, the median, 90th percentile and largest
 :func:`cariface.data.crop.crop_change` over the pictures, and the share of pictures below
-1 % and 0.5 %. No error is computed: the landmark files give the first box and nothing
+1 % and 0.5 %, and the median ratio of the refinement crop's side to the first crop's (a model
+whose passes keep shrinking or growing the crop drifts to a face of the wrong size, however
+still its crops become). No error is computed: the landmark files give the first box and nothing
 else, so a tolerance and a pass limit chosen from this table do not look at how good the
 landmarks are.
 """
@@ -46,8 +48,9 @@ def main(argv=None) -> None:
     spec = InputSpec.from_checkpoint(load_checkpoint(args.ckpt))
     ctx = args.context if args.context is not None else (recommended_refine(model.hparams)["context"] or 1.0)
     print(f"{args.ckpt}: refinement crops masked at {ctx:g} x the predicted landmark box; crop change in % of the side")
-    print("| first crop | refinement k+1 vs k | median | 90th pct | max | share < 1 % | share < 0.5 % |")
-    print("| ---: | --- | ---: | ---: | ---: | ---: | ---: |")
+    print("| first crop | refinement k+1 vs k | median | 90th pct | max | share < 1 % | share < 0.5 % "
+          "| side k+1 / first crop's (median) |")
+    print("| ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: |")
     for s in args.scales:
         real = load_real_set(args.root, int(model.hparams.image_size), float(s))
         images = read_originals(args.root, real.names)
@@ -61,7 +64,8 @@ def main(argv=None) -> None:
             if prev is not None:
                 d = 100 * crop_change(prev, crops)
                 print(f"| {s:g} | {k + 1} vs {k} | {np.median(d):.2f} | {np.percentile(d, 90):.2f} | {d.max():.2f} "
-                      f"| {(d < 1).mean():.2f} | {(d < 0.5).mean():.2f} |")
+                      f"| {(d < 1).mean():.2f} | {(d < 0.5).mean():.2f} "
+                      f"| {np.median(crops[:, 2] / real.crops[:, 2]):.3f} |")
             prev = crops
             with torch.no_grad():
                 lm = uncrop_landmarks(model.eval_landmarks(torch.stack(xs))[1].double().numpy(), crops)

@@ -79,8 +79,8 @@ def main(argv: list[str] | None = None) -> int:
     errs = landmark_errors(res["pred"], res["gt"])
     base = landmark_errors(mean_shape_baseline(lm3d, res["gt"]), res["gt"])
     print(f"eval_contour: {m.hparams.get('eval_contour', 'visibility')}  silhouette_update: {m.hparams.silhouette_update}"
-          f"  refinement passes: {predictor.refine_passes} (context {predictor.refine_context}; the checkpoint's"
-          f" model.predict_refine)")
+          f"  refinement passes: {predictor.refine_passes} (context {predictor.refine_context}, tol"
+          f" {predictor.refine_tol}; the checkpoint's model.predict_refine)")
     for i, name in enumerate(res["names"]):
         print(f"  {name}: NME_iod {100 * errs['nme_iod'][i]:.2f} %  (mean shape {100 * base['nme_iod'][i]:.2f} %)")
     for key in ("nme_iod", "nme_ipn", "nme_diag"):

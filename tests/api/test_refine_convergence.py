@@ -32,6 +32,6 @@ def test_convergence_table_has_a_row_per_scale_and_pass_pair(tiny_ckpt, tmp_path
     assert [(r[0].strip(), r[1].strip()) for r in rows] == [("1", "2 vs 1"), ("1", "3 vs 2"),
                                                           ("1.3", "2 vs 1"), ("1.3", "3 vs 2")]
     for r in rows:
-        med, p90, top, below1, below05 = (float(x) for x in r[2:])
-        assert 0 <= med <= p90 <= top and 0 <= below05 <= below1 <= 1
+        med, p90, top, below1, below05, side = (float(x) for x in r[2:])
+        assert 0 <= med <= p90 <= top and 0 <= below05 <= below1 <= 1 and side > 0
     assert "3 pictures per scale" in out
