@@ -144,3 +144,24 @@ def test_box_ratio_by_hand():
     gt[:, :, 1] = np.linspace(0, 5, 68)
     pred = gt * np.array([1.5, 0.9, 1.1])[:, None, None]  # sides 15, 9, 11
     assert box_ratio(pred, gt) == pytest.approx(1.1)
+
+
+def test_transfer_scoring_with_a_tolerance_matches_the_predictor(tmp_path):
+    """--refine-tol: the sweep's refinement stops where the Predictor's does; a huge tolerance is one refinement."""
+    from cariface.api import Predictor
+    from cariface.eval.transfer import landmark_box, score_checkpoint
+    from tests.api.conftest import tiny_checkpoint
+
+    folder = _real_folder(tmp_path / "real", 2)
+    ckpt = tiny_checkpoint(tmp_path / "t.ckpt", steps=1)
+    kw = dict(scales=(1.2,), refine_context=1.0)
+    settled = score_checkpoint(ckpt, folder, refine_passes=4, refine_tol=0.02, **kw)
+    pr = Predictor.from_checkpoint(ckpt, refine_passes=4, refine_context=1.0, refine_tol=0.02)
+    for i, name in enumerate(settled["names"]):
+        one = pr.predict(folder / name, box=landmark_box(settled["gt"][i]))
+        np.testing.assert_allclose(settled["pred"][1.2][i], one.landmarks, atol=1e-3)
+    huge = score_checkpoint(ckpt, folder, refine_passes=4, refine_tol=0.99, **kw)["pred"][1.2]
+    once = score_checkpoint(ckpt, folder, refine_passes=1, **kw)["pred"][1.2]
+    every = score_checkpoint(ckpt, folder, refine_passes=4, **kw)["pred"][1.2]
+    np.testing.assert_allclose(huge, once)
+    assert np.abs(every - once).max() > 1e-4
