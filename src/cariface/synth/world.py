@@ -26,6 +26,7 @@ from cariface.utils.files import cache_root
 from cariface.assets.conventions import CONTOUR_TOPS, with_contour_top
 
 from .accessories import ACCESSORIES_OFF, draw_accessories
+from .teeth import TEETH_OFF, MouthPatchMesh, paint_teeth
 from .labels import extend_candidates, landmark_labels
 from .looks import BODY_V3, HEAD_LATE, LOOKS, PaintLayout, background, finish, head_extras, paint_map, sample_look, sample_shading
 from .render import RenderMesh, get_renderer
@@ -72,13 +73,16 @@ DEFAULT_SETTINGS: dict = {
     "body": dict(BODY_V3),
     # glasses and hats in front of the face (cariface.synth.accessories), off unless an experiment sets them
     "accessories": dict(ACCESSORIES_OFF),
+    # rows of teeth painted in open mouths (cariface.synth.teeth), off unless an experiment sets them
+    "teeth": dict(TEETH_OFF),
 }
 IMAGE_FORMATS = ("jpg", "png")
 # settings that change no sample (excluded from the cache key)
 RUNTIME_KEYS = ("workers", "basis_cache")
 # settings added after a generator version, left out of the cache key at their default so
 # the sets made before them keep their keys
-LATE_DEFAULTS = {"contour_top": "template", "body": dict(BODY_V3), "accessories": dict(ACCESSORIES_OFF)}
+LATE_DEFAULTS = {"contour_top": "template", "body": dict(BODY_V3), "accessories": dict(ACCESSORIES_OFF),
+                 "teeth": dict(TEETH_OFF)}
 def default_cache_root() -> Path:
     """Where synthetic sets are cached: ``cache_root()/synth`` (see :mod:`cariface.utils.files`)."""
     return cache_root() / "synth"
@@ -150,7 +154,8 @@ def _validate(s: dict) -> None:
     # knobs added after synth-3: (section, (lo, hi) ranges with their least lo, probabilities)
     for part, ranges, probs in (("head", (("forehead_height", 0.0), ("forehead_width", 0.0)), ("forehead",)),
                                 ("body", (("neck_length", -0.5), ("shoulder_width", 0.0)), ("collar", "suit")),
-                                ("accessories", (), ("glasses", "sunglasses", "hat"))):
+                                ("accessories", (), ("glasses", "sunglasses", "hat")),
+                                ("teeth", (), ("rows", "lower", "tongue"))):
         knobs = s[part]
         for k, least in ranges:
             r = knobs[k]
@@ -315,6 +320,14 @@ class SynthWorld:
         self.label_template = with_contour_top(face_model, settings["contour_top"]).template
         front = settings["contour_front"]
         self.candidates = None if front is None else extend_candidates(self.label_template, float(front))
+        self._mouth_patch: MouthPatchMesh | None = None  # built on the first sample with painted teeth
+
+    def mouth_patch(self) -> MouthPatchMesh:
+        """The render mesh whose mouth cap reads its own disc of the paint map (:mod:`cariface.synth.teeth`)."""
+        if self._mouth_patch is None:
+            self._mouth_patch = MouthPatchMesh(self.mesh, self.template.vertices, self.template.landmarks[60:68],
+                                               self.uv, int(self.settings["paint_size"]))
+        return self._mouth_patch
 
     def make(self, indices: list[int]) -> list[Sample]:
         """Samples of the given indices (decoded together, so pass one chunk at a time)."""
@@ -344,7 +357,19 @@ class SynthWorld:
         pix, depth, _ = camera.project_points(ext, pose, R)
         bg = background(rng_look, (size, size), look_name)
         head_extras(bg, rng_look, verts, pose, look, look_name, R, self.settings["head"], self.settings["body"])
-        color, aux = get_renderer().draw(self.mesh, pix, depth, normals @ R.T, self.uv, paint, shading, (size, size),
+        mesh, uv, cam_normals = self.mesh, self.uv, normals @ R.T
+        teeth = None
+        knobs = self.settings["teeth"]
+        if float(knobs["rows"]) > 0:
+            # a stream of its own: with the knob on, the rest of the picture is the picture without it
+            rng_teeth = np.random.default_rng([self.seed, int(index), 0x7EE7])
+            if rng_teeth.uniform() < float(knobs["rows"]):
+                mesh = self.mouth_patch()
+                teeth = paint_teeth(paint, mesh, rng_teeth, knobs)
+                rim = mesh.loop
+                uv, pix, depth = mesh.uv, np.concatenate([pix, pix[rim]]), np.concatenate([depth, depth[rim]])
+                cam_normals = np.concatenate([cam_normals, cam_normals[rim]])
+        color, aux = get_renderer().draw(mesh, pix, depth, cam_normals, uv, paint, shading, (size, size),
                                          aux=look_name != "photo")
         image = finish(color, aux, bg, look, rng_look)
         worn = draw_accessories(image, rng_look, verts, self.template.landmarks, pose, R, look_name,
@@ -365,4 +390,6 @@ class SynthWorld:
         }
         if worn:  # only sets made with the accessories on carry the key
             meta["accessories"] = worn
+        if teeth is not None:  # likewise the teeth
+            meta["teeth"] = teeth
         return Sample(int(index), image, labels.landmarks.astype(np.float64), verts.astype(np.float64), pose, meta)
