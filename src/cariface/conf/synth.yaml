@@ -89,6 +89,10 @@ accessories:               # in front of the face (cariface.synth.accessories); 
   glasses: 0.0             # probability of a pair of glasses (frames around the eyes, the near temple)
   sunglasses: 0.3          # of those, the share with dark lenses
   hat: 0.0                 # probability of a hat (brimmed or a cap), its edge above the brows
+teeth:                     # rows of teeth in open mouths (cariface.synth.teeth); off by default, old sets unchanged
+  rows: 0.0                # probability that the mouth cap is painted with teeth (visible when the mouth is open)
+  lower: 0.6               # of those, the share with a lower row too
+  tongue: 0.4              # of those, the share with a tongue
 
 hydra:
   run:
