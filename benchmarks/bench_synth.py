@@ -1,14 +1,15 @@
 """Synthetic-world throughput: samples per second at 224 px, 1 and 2 workers, and per-stage costs.
 
     python benchmarks/bench_synth.py [--num 768] [--size 224] [--compare-v2] [--compare-proportions] [--compare-body]
-                                       [--compare-forehead] [--compare-accessories]
+                                       [--compare-forehead] [--compare-accessories] [--compare-teeth]
 
 ``--compare-v2`` also runs the 2-worker steady rate with synth-2's knobs (no ears,
 narrow hair, closed mouths) in the same session and prints the ratio;
 ``--compare-proportions`` the same with the ``transfer`` recipe's caricature proportions,
 ``--compare-body`` with its necks and clothes (``data.synthetic.body``),
 ``--compare-forehead`` with skin foreheads on 70 % of the heads (``head.forehead: 0.7``),
-``--compare-accessories`` with glasses on half the samples and hats on a quarter (``accessories``).
+``--compare-accessories`` with glasses on half the samples and hats on a quarter (``accessories``),
+``--compare-teeth`` with rows of teeth on 60 % of the mouths (``teeth.rows``).
 
 Prints the rate of ``generate_dataset`` end to end (worker start-up included)
 and its steady rate (first and last chunk left out), its ratio to the goal of 100 samples/s on 2
@@ -127,6 +128,8 @@ def main() -> None:
                     help="also time the transfer recipe's necks and clothes (2 workers)")
     ap.add_argument("--compare-accessories", action="store_true",
                     help="also time glasses (p 0.5) and hats (p 0.25) (2 workers)")
+    ap.add_argument("--compare-teeth", action="store_true",
+                    help="also time rows of teeth on 60 %% of the mouths (2 workers)")
     ap.add_argument("--compare-forehead", action="store_true",
                     help="also time skin foreheads on 70 %% of the heads (2 workers)")
     a = ap.parse_args()
@@ -157,7 +160,8 @@ def main() -> None:
               "with the recipe's necks and clothes"),
              (a.compare_forehead, lambda: {"head": {"forehead": 0.7}}, "with foreheads on 70 % of the heads"),
              (a.compare_accessories, lambda: {"accessories": {"glasses": 0.5, "hat": 0.25}},
-              "with glasses on half the samples and hats on a quarter")]
+              "with glasses on half the samples and hats on a quarter"),
+             (a.compare_teeth, lambda: {"teeth": {"rows": 0.6}}, "with rows of teeth on 60 % of the mouths")]
     for on, knobs, label in parts:
         if not on:
             continue
