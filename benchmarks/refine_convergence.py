@@ -38,8 +38,8 @@ def main(argv=None) -> None:
 
     import torch
 
-    from cariface.data.crop import crop_change, uncrop_landmarks
-    from cariface.data.inference import refinement_crop
+    from cariface.data.crop import crop_change
+    from cariface.data.inference import refine
     from cariface.eval.transfer import load_real_set, read_originals
     from cariface.model.checkpoint import load_checkpoint, load_module
     from cariface.model.input_spec import InputSpec, recommended_refine
@@ -47,28 +47,31 @@ def main(argv=None) -> None:
     model = load_module(args.ckpt, map_location="cpu").eval()
     spec = InputSpec.from_checkpoint(load_checkpoint(args.ckpt))
     ctx = args.context if args.context is not None else (recommended_refine(model.hparams)["context"] or 1.0)
+
+    @torch.no_grad()
+    def run(x):
+        return {"landmarks": model.eval_landmarks(x)[1]}
+
     print(f"{args.ckpt}: refinement crops masked at {ctx:g} x the predicted landmark box; crop change in % of the side")
     print("| first crop | refinement k+1 vs k | median | 90th pct | max | share < 1 % | share < 0.5 % "
           "| side k+1 / first crop's (median) |")
     print("| ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: |")
     for s in args.scales:
         real = load_real_set(args.root, int(model.hparams.image_size), float(s))
-        images = read_originals(args.root, real.names)
-        with torch.no_grad():
-            lm = uncrop_landmarks(model.eval_landmarks(real.images)[1].double().numpy(), real.crops)
-        prev = None
-        for k in range(args.passes):
-            xs, crops = zip(*(refinement_crop(im, p, int(spec.image_size), float(spec.crop_scale), spec.border, ctx)
-                              for im, p in zip(images, lm)))
-            crops = np.stack(crops)
-            if prev is not None:
-                d = 100 * crop_change(prev, crops)
-                print(f"| {s:g} | {k + 1} vs {k} | {np.median(d):.2f} | {np.percentile(d, 90):.2f} | {d.max():.2f} "
-                      f"| {(d < 1).mean():.2f} | {(d < 0.5).mean():.2f} "
-                      f"| {np.median(crops[:, 2] / real.crops[:, 2]):.3f} |")
-            prev = crops
-            with torch.no_grad():
-                lm = uncrop_landmarks(model.eval_landmarks(torch.stack(xs))[1].double().numpy(), crops)
+        history = []  # the crops after each refinement, (N, 4)
+
+        def keep(p, ids, crops):
+            history.append(np.stack(crops))
+
+        # the Predictor's loop, every pass run (no tolerance)
+        refine(read_originals(args.root, real.names), [c.copy() for c in real.crops], run(real.images),
+               [1 + args.passes] * len(real.names), run, int(spec.image_size), float(spec.crop_scale), spec.border,
+               ctx, None, on_pass=keep)
+        for k in range(1, len(history)):
+            d = 100 * crop_change(history[k - 1], history[k])
+            print(f"| {s:g} | {k + 1} vs {k} | {np.median(d):.2f} | {np.percentile(d, 90):.2f} | {d.max():.2f} "
+                  f"| {(d < 1).mean():.2f} | {(d < 0.5).mean():.2f} "
+                  f"| {np.median(history[k][:, 2] / real.crops[:, 2]):.3f} |")
     print(f"{len(real.names)} pictures per scale")
 
 

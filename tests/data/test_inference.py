@@ -85,8 +85,11 @@ def test_refine_stops_an_image_once_its_crop_stops_moving():
 
     net = run(torch.stack([torch.zeros(3, S, S) + (v - IMAGENET_MEAN[0] * 255) / (IMAGENET_STD[0] * 255)
                            for v in (0.0, 120.0, 240.0)]))
-    crops, net, used = refine(images, crops, net, [6, 6, 1], run, S, 1.2, "replicate", None, tol=0.01)
+    seen = []
+    crops, net, used = refine(images, crops, net, [6, 6, 1], run, S, 1.2, "replicate", None, tol=0.01,
+                              on_pass=lambda p, ids, cs: seen.append((p, list(ids))))
     assert used == [2, 6, 1]
+    assert seen == [(1, [0, 1]), (2, [1]), (3, [1]), (4, [1]), (5, [1])]
     # the exact picture's crop is the training rule around its true landmarks
     from cariface.data.crop import square_from_landmarks
 

@@ -101,7 +101,7 @@ def refinement_crop(rgb: np.ndarray, landmarks: np.ndarray, image_size: int, cro
 
 
 def refine(images, crops: list[np.ndarray], net: dict, passes, run, image_size: int, crop_scale: float,
-           border: str = "replicate", context: float | None = None, tol: float | None = None):
+           border: str = "replicate", context: float | None = None, tol: float | None = None, on_pass=None):
     """Refinement passes for a batch of pictures: re-crop around the predicted landmarks, predict again.
 
     Args:
@@ -114,6 +114,8 @@ def refine(images, crops: list[np.ndarray], net: dict, passes, run, image_size: 
         tol: None (every allowed pass runs) or a convergence test: from the second refinement on,
             a picture whose next crop moved by less than ``tol`` (:func:`cariface.data.crop.crop_change`)
             from its last refinement crop stops there (its next pass would see almost the same crop).
+        on_pass: None or ``f(p, ids, crops)`` called after refinement ``p`` (1, 2, ...) with the ids of
+            the pictures it ran on and the crops list (e.g. to follow how the crops move).
     Returns:
         (crops, net, used): the last crops, the outputs of each picture's last pass and (N,) int the
         passes each picture had.
@@ -144,4 +146,6 @@ def refine(images, crops: list[np.ndarray], net: dict, passes, run, image_size: 
             net[key][keep] = again[key]
         for i in keep:
             used[i] += 1
+        if on_pass is not None:
+            on_pass(p, keep, crops)
     return crops, net, used

@@ -112,15 +112,18 @@ class MouthPatchMesh:
         self.uv[base.num_vertices + k] = self.disc_centre / paint_size
         self.uv = np.concatenate([self.uv, rim / paint_size])
 
+    def with_rim(self, values: np.ndarray) -> np.ndarray:
+        """(V + caps, ...) values of the base mesh's render vertices -> (V + caps + L, ...), the rim
+        copies taking their originals' (positions, pixels, depths, normals alike)."""
+        return np.concatenate([values, values[self.loop]])
+
     def extend(self, points: np.ndarray) -> np.ndarray:
         """(V, D) per-vertex values -> (V + caps + L, D): the base mesh's, then the rim copies'."""
-        ext = self.base.extend(points)
-        return np.concatenate([ext, ext[self.loop]])
+        return self.with_rim(self.base.extend(points))
 
     def vertex_normals(self, points: np.ndarray) -> np.ndarray:
         """The base mesh's normals of ``points`` (V + caps + L, 3), the copies taking their originals'."""
-        n = self.base.vertex_normals(points[: len(points) - len(self.loop)])
-        return np.concatenate([n, n[self.loop]])
+        return self.with_rim(self.base.vertex_normals(points[: len(points) - len(self.loop)]))
 
 
 def paint_teeth(paint: np.ndarray, mesh: MouthPatchMesh, rng: np.random.Generator, knobs: dict) -> dict:

@@ -367,9 +367,8 @@ class SynthWorld:
             if rng_teeth.uniform() < float(knobs["rows"]):
                 mesh = self.mouth_patch()
                 teeth = paint_teeth(paint, mesh, rng_teeth, knobs)
-                rim = mesh.loop
-                uv, pix, depth = mesh.uv, np.concatenate([pix, pix[rim]]), np.concatenate([depth, depth[rim]])
-                cam_normals = np.concatenate([cam_normals, cam_normals[rim]])
+                uv = mesh.uv
+                pix, depth, cam_normals = (mesh.with_rim(a) for a in (pix, depth, cam_normals))
         color, aux = get_renderer().draw(mesh, pix, depth, cam_normals, uv, paint, shading, (size, size),
                                          aux=look_name != "photo")
         image = finish(color, aux, bg, look, rng_look)
