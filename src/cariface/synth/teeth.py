@@ -60,7 +60,8 @@ def free_disc(used: np.ndarray, margin: float = 4.0) -> tuple[np.ndarray, float]
 
 
 class MouthPatchMesh:
-    """A :class:`RenderMesh` whose mouth cap has rim vertices of its own.
+    """The world's :class:`RenderMesh` with rim vertices of its own for the mouth cap (the renderer reads
+    ``faces``; ``extend``, ``vertex_normals`` and ``num_vertices`` are the RenderMesh's, widened).
 
     The render vertices are the base mesh's (the template's and the caps' centres)
     followed by copies of the mouth loop's L vertices; only the mouth cap's faces use
