@@ -57,6 +57,15 @@ def _as_rgb(image, name: str = "image") -> np.ndarray:
     raise ValueError(f"{name} must be a path or an (H, W[, 1|3|4]) image array, got {arr.shape} {arr.dtype}")
 
 
+def _or_checkpoint(value, recommended, name: str, what: str):
+    """``value``, or the checkpoint's ``recommended`` one where it is the string "checkpoint"."""
+    if isinstance(value, str):
+        if value != "checkpoint":
+            raise ValueError(f"{name} must be None, {what} or 'checkpoint', got {value!r}")
+        return recommended
+    return value
+
+
 def _check_box(box) -> np.ndarray:
     b = np.asarray(box, dtype=np.float64).reshape(-1)
     if b.shape != (4,) or not np.isfinite(b).all() or b[2] <= b[0] or b[3] <= b[1]:
@@ -115,15 +124,8 @@ class Predictor:
         rec = recommended_refine(model.hparams)
         if refine_passes is None:
             refine_passes = rec["passes"]
-        if isinstance(refine_context, str):
-            if refine_context != "checkpoint":
-                raise ValueError(f"refine_context must be None, a kept-square scale > 0 or 'checkpoint', "
-                                 f"got {refine_context!r}")
-            refine_context = rec["context"]
-        if isinstance(refine_tol, str):
-            if refine_tol != "checkpoint":
-                raise ValueError(f"refine_tol must be None, a crop change in (0, 1) or 'checkpoint', got {refine_tol!r}")
-            refine_tol = rec["tol"]
+        refine_context = _or_checkpoint(refine_context, rec["context"], "refine_context", "a kept-square scale > 0")
+        refine_tol = _or_checkpoint(refine_tol, rec["tol"], "refine_tol", "a crop change in (0, 1)")
         chosen = check_refine({"passes": refine_passes, "context": refine_context, "tol": refine_tol}, "refine_")
         self.refine_passes, self.refine_context = chosen["passes"], chosen["context"]
         self.refine_tol = chosen["tol"]

@@ -113,9 +113,9 @@ def check_refine(refine: dict | None, prefix: str = "model.predict_refine.") -> 
             pass (at most ``passes``; with ``tol``, fewer once the crop stops moving by ``tol``),
             and the kept square / predicted landmark box in those passes
             (:func:`cariface.data.inference.refine`).
-        prefix: what the error messages put before ``passes`` / ``context`` (the caller's names).
+        prefix: what the error messages put before ``passes`` / ``context`` / ``tol`` (the caller's names).
     Returns:
-        a plain dict with both keys.
+        a plain dict with the three keys.
     """
     d = {**REFINE_DEFAULTS, **dict(refine or {})}
     if set(d) - set(REFINE_DEFAULTS):
