@@ -73,3 +73,52 @@ def test_lightning_steps_the_schedule(tmp_path, schedule, last):
     # the scheduler has stepped 6 times: factor of step 6 of 6 is past the end, the floor
     assert lr == pytest.approx(last, rel=1e-6)
     assert m.hparams.lr_schedule["kind"] == (schedule["kind"] if schedule else "constant")
+
+
+def _scaled_model(lr_scale, schedule=None):
+    return CariFaceModule(template="tiny", template_obj=tiny_template(), image_size=32,
+                          encoder={"arch": "resnet18", "lr_scale": lr_scale}, pca_init=False, decoder_hidden=[16, 8],
+                          shape_dim=8, optimizer={"_target_": "torch.optim.Adam", "_partial_": True, "lr": 1e-3},
+                          lr_schedule=schedule)
+
+
+def test_backbone_lr_scale_groups_and_schedule(tmp_path):
+    """encoder.lr_scale: the backbone's group runs at the scaled rate through the schedule, the rest at full rate."""
+    L.seed_everything(0)
+    dm = ToyFaceData(tiny_template(), num_train=4, num_val=2, num_test=2, image_size=32, batch_size=4)
+    m = _scaled_model(0.1, {"kind": "wsd", "final_ratio": 0.3, "decay_from": 0.5})
+    conv = m.encoder.net.conv1.weight.detach().clone()
+    trainer = L.Trainer(max_steps=6, accelerator="cpu", logger=False, enable_progress_bar=False,
+                        enable_model_summary=False, enable_checkpointing=False, default_root_dir=tmp_path,
+                        limit_val_batches=0)
+    trainer.fit(m, datamodule=dm)
+    backbone, rest = trainer.optimizers[0].param_groups
+    assert backbone["lr"] == pytest.approx(3e-5, rel=1e-6) and rest["lr"] == pytest.approx(3e-4, rel=1e-6)
+    ids = {id(p) for p in backbone["params"]}
+    assert id(m.encoder.net.conv1.weight) in ids and id(m.encoder.head.weight) not in ids
+    assert not any(id(p) in ids for p in m.decoder.parameters())
+    assert len(ids) + len(rest["params"]) == len(list(m.parameters()))
+    assert not m.encoder.net.conv1.weight.detach().equal(conv)  # the backbone still learns
+
+
+def test_backbone_lr_scale_moves_the_backbone_less():
+    """One identical Adam step: the first convolution moves by lr_scale x as much (Adam's step is rate-sized)."""
+    import torch
+
+    moves = {}
+    for scale in (1.0, 0.25):
+        torch.manual_seed(0)
+        m = _scaled_model(scale)
+        opt = m.configure_optimizers()
+        before = m.encoder.net.conv1.weight.detach().clone()
+        x = torch.randn(2, 3, 32, 32)
+        m.encoder(x).square().sum().backward()
+        opt.step()
+        moves[scale] = (m.encoder.net.conv1.weight.detach() - before).abs().max().item()
+    assert moves[0.25] == pytest.approx(0.25 * moves[1.0], rel=1e-4)
+
+
+@pytest.mark.parametrize("bad", [0, -1.0, "x", float("nan"), True])
+def test_backbone_lr_scale_rejects_bad_values(bad):
+    with pytest.raises(ValueError, match="lr_scale"):
+        _scaled_model(bad)

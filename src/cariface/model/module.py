@@ -139,6 +139,10 @@ class CariFaceModule(L.LightningModule):
     ):
         super().__init__()
         encoder = _plain(encoder) or {"arch": "resnet34", "weights": None}
+        lr_scale = encoder.get("lr_scale", 1.0)
+        if not isinstance(lr_scale, (int, float)) or isinstance(lr_scale, bool) or not 0 < float(lr_scale) < float("inf"):
+            raise ValueError(f"model.encoder.lr_scale must be a positive number (the backbone's rate / the optimiser's), "
+                             f"got {lr_scale!r}")
         optimizer = _plain(optimizer) or {"_target_": "torch.optim.Adam", "_partial_": True, "lr": 1e-4}
         if eval_contour not in EVAL_CONTOUR_MODES:
             raise ValueError(f"model.eval_contour must be one of {EVAL_CONTOUR_MODES}, got {eval_contour!r}")
@@ -574,11 +578,30 @@ class CariFaceModule(L.LightningModule):
         dm = getattr(getattr(self, "_trainer", None), "datamodule", None)
         checkpoint[INPUT_KEY] = InputSpec.from_datamodule(dm, int(self.hparams.image_size)).to_dict()
 
+    def _param_groups(self) -> list:
+        """The optimiser's parameter groups: all parameters, or the backbone apart.
+
+        With ``encoder.lr_scale`` s != 1 the encoder's layers before its final linear
+        head learn at s x the optimiser's rate (a sim-to-real switch: a small s keeps the
+        ImageNet features, which real pictures share, closer to where they started); the
+        head, the decoder, the pose and the 2D landmark head keep the full rate.
+        """
+        scale = float(self.hparams.encoder.get("lr_scale", 1.0))
+        if scale == 1.0:
+            return list(self.parameters())
+        head = {id(p) for p in self.encoder.head.parameters()}
+        backbone = [p for p in self.encoder.parameters() if id(p) not in head]
+        inner = {id(p) for p in backbone}
+        rest = [p for p in self.parameters() if id(p) not in inner]
+        return [{"params": backbone, "lr_scale": scale}, {"params": rest}]
+
     def configure_optimizers(self):
         # not hydra's instantiate: the node may come from a checkpoint file (cariface.utils.targets)
         from cariface.utils.targets import build_optimizer
 
-        opt = build_optimizer(copy.deepcopy(self.hparams.optimizer), self.parameters())
+        opt = build_optimizer(copy.deepcopy(self.hparams.optimizer), self._param_groups())
+        for group in opt.param_groups:  # the optimiser's own rate (given or its class default), scaled
+            group["lr"] = group["lr"] * group.pop("lr_scale", 1.0)
         node = check_lr_schedule(self.hparams.get("lr_schedule"))
         # called by hand (no trainer) for a constant rate too, so the trainer is read only when there is one
         trainer = self._trainer

@@ -5,6 +5,8 @@ image_size: ${data.image_size}
 encoder:
   arch: resnet34           # resnet18 | resnet34 | resnet50
   weights: null            # null: random init; imagenet: torchvision weights, only from the local torch cache
+  lr_scale: 1.0            # the backbone's learning rate / the optimiser's (its final head, the decoder and the
+                           # other heads keep the full rate); < 1 keeps pretrained features closer to ImageNet
 shape_dim: 210
 decoder_hidden: [300, 500] # the last size is the PCA basis size
 pca_init: true             # last decoder layer = DR PCA of the training meshes (components * sqrt(variance))
