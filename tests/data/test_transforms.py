@@ -165,3 +165,35 @@ def test_tensor_round_trip():
     assert t.shape == (3, 10, 12) and t.dtype == torch.float32
     assert abs(float(t.mean())) < 1.0
     np.testing.assert_array_equal(to_image(t), img)
+
+
+def test_occluders_are_seeded_flat_rectangles_that_keep_the_labels():
+    """augment.erase_p: 1-3 rectangles of one colour each, sides within the range; labels untouched."""
+    size = 100
+    img = np.full((size, size, 3), 128, np.uint8)
+    lm = np.stack(np.meshgrid(np.linspace(10, 90, 17), np.linspace(20, 80, 4)), -1).reshape(-1, 2)[:68]
+    cfg = AugmentConfig.from_dict({"affine_p": 0, "color_p": 0, "gray_p": 0, "blur_p": 0, "jpeg_p": 0,
+                                   "erase_p": 1.0, "erase_holes": [1, 3], "erase_size": [0.1, 0.3]})
+    aug = build_augmentation(cfg)
+    seen = set()
+    for seed in range(12):
+        out, kp = apply_augmentation(aug, img, lm, seed)
+        np.testing.assert_array_equal(kp, lm)
+        np.testing.assert_array_equal(out, apply_augmentation(aug, img, lm, seed)[0])
+        changed = (out != 128).any(axis=2)
+        assert changed.any()
+        ys, xs = np.nonzero(changed)
+        # the union's bounding box is at most 3 holes wide, each at most 30 % of the side
+        assert 0.1 * size - 1 <= np.ptp(ys) + 1 and 0.1 * size - 1 <= np.ptp(xs) + 1
+        assert changed.mean() <= 3 * 0.3 ** 2 + 1e-9
+        colours = {tuple(c) for c in out[changed]}
+        assert 1 <= len(colours) <= 3  # one flat colour per hole
+        seen.add(changed.sum())
+    assert len(seen) > 3  # the holes vary from seed to seed
+
+
+@pytest.mark.parametrize("bad", [{"erase_p": 1.5}, {"erase_holes": [0, 2]}, {"erase_holes": [3, 1]},
+                                 {"erase_size": [0.0, 0.2]}, {"erase_size": [0.2, 1.0]}])
+def test_occluder_settings_are_checked(bad):
+    with pytest.raises(ValueError, match="erase"):
+        AugmentConfig.from_dict(bad)

@@ -61,8 +61,19 @@ class AugmentConfig:
     context_p: float = 0.0
     context_keep: tuple[float, float] = (1.0, 1.3)
     context_shift: float = 0.05
+    # occluders: 1-3 flat rectangles of a random colour (albumentations' CoarseDropout), each side a
+    # fraction of the crop; the labels stay, as annotators place hidden points where they must be
+    erase_p: float = 0.0
+    erase_holes: tuple[int, int] = (1, 3)
+    erase_size: tuple[float, float] = (0.08, 0.25)
 
     def __post_init__(self):
+        n_lo, n_hi = (int(v) for v in self.erase_holes)
+        e_lo, e_hi = (float(v) for v in self.erase_size)
+        if not (0 <= self.erase_p <= 1 and 1 <= n_lo <= n_hi and 0 < e_lo <= e_hi < 1):
+            raise ValueError(f"augment.erase_p must be in [0, 1], erase_holes (lo, hi) with 1 <= lo <= hi and "
+                             f"erase_size (lo, hi) with 0 < lo <= hi < 1 (fractions of the crop's side); got "
+                             f"{self.erase_p}, {self.erase_holes}, {self.erase_size}")
         lo, hi = (float(v) for v in self.context_keep)
         if not (0 <= self.context_p <= 1 and 0 < lo <= hi and 0 <= self.context_shift < 0.5):
             raise ValueError(f"augment.context_p must be in [0, 1], context_keep (lo, hi) with 0 < lo <= hi and "
@@ -76,7 +87,7 @@ class AugmentConfig:
         unknown = sorted(set(d) - known)
         if unknown:
             raise ValueError(f"unknown augment option(s) {unknown}; expected some of {sorted(known)}")
-        for k in ("blur_sigma", "jpeg_quality", "styles", "context_keep"):
+        for k in ("blur_sigma", "jpeg_quality", "styles", "context_keep", "erase_holes", "erase_size"):
             if k in d:
                 d[k] = tuple(d[k])
         return cls(**d)
@@ -120,6 +131,11 @@ def build_augmentation(cfg: AugmentConfig, seed: int | None = None) -> A.Compose
                 p=cfg.color_p,
             )
         )
+    if cfg.erase_p > 0:  # before blur and JPEG, so the occluders' edges get softened like the rest
+        ops.append(A.CoarseDropout(num_holes_range=tuple(int(v) for v in cfg.erase_holes),
+                                   hole_height_range=tuple(float(v) for v in cfg.erase_size),
+                                   hole_width_range=tuple(float(v) for v in cfg.erase_size),
+                                   fill="random_uniform", p=cfg.erase_p))
     if cfg.gray_p > 0:
         ops.append(A.ToGray(num_output_channels=3, p=cfg.gray_p))
     if cfg.blur_p > 0:

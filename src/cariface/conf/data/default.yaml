@@ -40,6 +40,9 @@ augment:
   context_p: 0.0           # paint outside a square about the landmarks flat, as a masked refinement pass sees
   context_keep: [1.0, 1.3] # it (cariface.data.context): probability, square / landmark box, centre jitter
   context_shift: 0.05      # (fraction of the square's side)
+  erase_p: 0.0             # occluders: flat rectangles of a random colour (albumentations' CoarseDropout),
+  erase_holes: [1, 3]      # how many, and their sides as fractions of the crop; the labels stay
+  erase_size: [0.08, 0.25]
 on_bad_sample: error       # error | skip
 val_fraction: 0.05         # validation carved from train by a hash of the sample name
 test_fraction: 0.2         # (caricature_data only)
