@@ -2,6 +2,7 @@
 
     python benchmarks/bench_synth.py [--num 768] [--size 224] [--compare-v2] [--compare-proportions] [--compare-body]
                                        [--compare-forehead] [--compare-accessories] [--compare-teeth]
+                                       [--compare-fringe]
 
 ``--compare-v2`` also runs the 2-worker steady rate with synth-2's knobs (no ears,
 narrow hair, closed mouths) in the same session and prints the ratio;
@@ -9,7 +10,8 @@ narrow hair, closed mouths) in the same session and prints the ratio;
 ``--compare-body`` with its necks and clothes (``data.synthetic.body``),
 ``--compare-forehead`` with skin foreheads on 70 % of the heads (``head.forehead: 0.7``),
 ``--compare-accessories`` with glasses on half the samples and hats on a quarter (``accessories``),
-``--compare-teeth`` with rows of teeth on 60 % of the mouths (``teeth.rows``).
+``--compare-teeth`` with rows of teeth on 60 % of the mouths (``teeth.rows``),
+``--compare-fringe`` with fringes on half the heads with hair (``fringe.p``).
 
 Prints the rate of ``generate_dataset`` end to end (worker start-up included)
 and its steady rate (first and last chunk left out), its ratio to the goal of 100 samples/s on 2
@@ -130,6 +132,8 @@ def main() -> None:
                     help="also time glasses (p 0.5) and hats (p 0.25) (2 workers)")
     ap.add_argument("--compare-teeth", action="store_true",
                     help="also time rows of teeth on 60 %% of the mouths (2 workers)")
+    ap.add_argument("--compare-fringe", action="store_true",
+                    help="also time fringes on half the heads with hair (2 workers)")
     ap.add_argument("--compare-forehead", action="store_true",
                     help="also time skin foreheads on 70 %% of the heads (2 workers)")
     a = ap.parse_args()
@@ -161,7 +165,8 @@ def main() -> None:
              (a.compare_forehead, lambda: {"head": {"forehead": 0.7}}, "with foreheads on 70 % of the heads"),
              (a.compare_accessories, lambda: {"accessories": {"glasses": 0.5, "hat": 0.25}},
               "with glasses on half the samples and hats on a quarter"),
-             (a.compare_teeth, lambda: {"teeth": {"rows": 0.6}}, "with rows of teeth on 60 % of the mouths")]
+             (a.compare_teeth, lambda: {"teeth": {"rows": 0.6}}, "with rows of teeth on 60 % of the mouths"),
+             (a.compare_fringe, lambda: {"fringe": {"p": 0.5}}, "with fringes on half the heads with hair")]
     for on, knobs, label in parts:
         if not on:
             continue

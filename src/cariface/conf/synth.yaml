@@ -93,6 +93,10 @@ teeth:                     # rows of teeth in open mouths (cariface.synth.teeth)
   rows: 0.0                # probability that the mouth cap is painted with teeth (visible when the mouth is open)
   lower: 0.6               # of those, the share with a lower row too
   tongue: 0.4              # of those, the share with a tongue
+fringe:                    # hair hanging over the forehead (cariface.synth.fringe); off by default, old sets unchanged
+  p: 0.0                   # probability of a fringe on a head with hair
+  length: [0.4, 1.1]       # how far its tips reach: fraction of the way from the mesh's top to the brows' top
+  swept: 0.4               # share of fringes swept to one side
 
 hydra:
   run:

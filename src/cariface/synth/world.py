@@ -1,8 +1,8 @@
 """The synthetic caricature world: settings, per-sample randomness, and samples in memory.
 
 Every sample's random numbers come from ``SeedSequence(seed, spawn_key=(index,))``
-(separate child streams for shape, pose and look; the optional teeth draw from a fourth,
-``default_rng([seed, index, 0x7EE7])``), so a sample depends only on
+(separate child streams for shape, pose and look; the optional teeth and fringe draw from
+streams of their own, ``default_rng([seed, index, 0x7EE7])`` and ``[seed, index, 0xF41]``), so a sample depends only on
 (seed, index, settings), never on the number of workers or on which samples
 were made before. Shapes are decoded in fixed chunks of ``batch_size``
 consecutive indices (the sparse solve is fastest batched).
@@ -31,6 +31,7 @@ from .labels import extend_candidates, landmark_labels
 from .looks import BODY_V3, HEAD_LATE, LOOKS, PaintLayout, background, finish, head_extras, paint_map, sample_look, sample_shading
 from .render import RenderMesh, get_renderer
 from .shapes import DOMAINS, ShapeSampler, exaggeration_from_dict
+from .fringe import FRINGE_OFF, FRINGE_STREAM, draw_fringe
 from .teeth import TEETH_OFF, MouthPatchMesh, paint_teeth
 
 GENERATOR_VERSION = "synth-3"  # synth-3: head knobs (hair volume, ears), open mouths; synth-2 knobs reproduce synth-2
@@ -76,6 +77,8 @@ DEFAULT_SETTINGS: dict = {
     "accessories": dict(ACCESSORIES_OFF),
     # rows of teeth painted in open mouths (cariface.synth.teeth), off unless an experiment sets them
     "teeth": dict(TEETH_OFF),
+    # fringes over the forehead (cariface.synth.fringe), off unless an experiment sets them
+    "fringe": dict(FRINGE_OFF),
 }
 IMAGE_FORMATS = ("jpg", "png")
 # settings that change no sample (excluded from the cache key)
@@ -83,7 +86,7 @@ RUNTIME_KEYS = ("workers", "basis_cache")
 # settings added after a generator version, left out of the cache key at their default so
 # the sets made before them keep their keys
 LATE_DEFAULTS = {"contour_top": "template", "body": dict(BODY_V3), "accessories": dict(ACCESSORIES_OFF),
-                 "teeth": dict(TEETH_OFF)}
+                 "teeth": dict(TEETH_OFF), "fringe": dict(FRINGE_OFF)}
 def default_cache_root() -> Path:
     """Where synthetic sets are cached: ``cache_root()/synth`` (see :mod:`cariface.utils.files`)."""
     return cache_root() / "synth"
@@ -156,7 +159,8 @@ def _validate(s: dict) -> None:
     for part, ranges, probs in (("head", (("forehead_height", 0.0), ("forehead_width", 0.0)), ("forehead",)),
                                 ("body", (("neck_length", -0.5), ("shoulder_width", 0.0)), ("collar", "suit")),
                                 ("accessories", (), ("glasses", "sunglasses", "hat")),
-                                ("teeth", (), ("rows", "lower", "tongue"))):
+                                ("teeth", (), ("rows", "lower", "tongue")),
+                                ("fringe", (("length", 0.0),), ("p", "swept"))):
         knobs = s[part]
         for k, least in ranges:
             r = knobs[k]
@@ -372,6 +376,14 @@ class SynthWorld:
         color, aux = get_renderer().draw(mesh, pix, depth, cam_normals, uv, paint, shading, (size, size),
                                          aux=look_name != "photo")
         image = finish(color, aux, bg, look, rng_look)
+        fringe = self.settings["fringe"]
+        has_fringe = False
+        if float(fringe["p"]) > 0 and look.has_hair:
+            rng_fringe = np.random.default_rng([self.seed, int(index), FRINGE_STREAM])
+            if rng_fringe.uniform() < float(fringe["p"]):
+                draw_fringe(image, rng_fringe, verts, self.template.landmarks, pose, R, look.hair,
+                            look_name == "ink", fringe)
+                has_fringe = True
         worn = draw_accessories(image, rng_look, verts, self.template.landmarks, pose, R, look_name,
                                 self.settings["accessories"])
         meta = {
@@ -392,4 +404,6 @@ class SynthWorld:
             meta["accessories"] = worn
         if teeth is not None:  # likewise the teeth
             meta["teeth"] = teeth
+        if has_fringe:  # and the fringe
+            meta["fringe"] = True
         return Sample(int(index), image, labels.landmarks.astype(np.float64), verts.astype(np.float64), pose, meta)
