@@ -38,19 +38,23 @@ FRINGE_OFF = {"p": 0.0, "length": [0.4, 1.1], "swept": 0.4}
 FRINGE_STREAM = 0xF41
 """Third entry of the fringe's seed, ``default_rng([seed, index, FRINGE_STREAM])``."""
 
+_TOP_POINTS = 9  # points along the fringe's top edge, the outline's first entries
+
 
 def _front_depth(vertices: np.ndarray, xs: np.ndarray, y_lo: float, y_hi: float) -> np.ndarray:
     """(K,) the mesh's front (largest z) near each x of ``xs`` in the band y_lo <= y <= y_hi.
 
-    Columns with no vertex in the band take the nearest filled column's depth.
+    "Near" is within 0.75 x the spacing of ``xs``. Columns with no vertex in the band take
+    the nearest filled column's depth.
     """
-    band = vertices[(vertices[:, 1] >= y_lo) & (vertices[:, 1] <= y_hi)]
-    half = 0.5 * (xs[1] - xs[0]) if len(xs) > 1 else 1.0
-    z = np.full(len(xs), np.nan)
-    for k, x in enumerate(xs):
-        near = band[np.abs(band[:, 0] - x) <= 1.5 * half]
-        if len(near):
-            z[k] = near[:, 2].max()
+    y = vertices[:, 1]
+    band = vertices[(y >= y_lo) & (y <= y_hi)]
+    reach = 0.75 * (xs[1] - xs[0]) if len(xs) > 1 else 0.5
+    order = np.argsort(band[:, 0], kind="stable")
+    bx, bz = band[order, 0], band[order, 2]
+    lo = np.searchsorted(bx, xs - reach, side="left")
+    hi = np.searchsorted(bx, xs + reach, side="right")
+    z = np.array([bz[a:b].max() if b > a else np.nan for a, b in zip(lo, hi)])
     if np.isnan(z).all():
         return np.full(len(xs), vertices[:, 2].max())
     ok = np.nonzero(~np.isnan(z))[0]
@@ -71,7 +75,9 @@ def fringe_outline(rng: np.random.Generator, vertices: np.ndarray, landmark_ids:
         tips (S, 3): the strand tips; roots (S, 3): where each strand's line starts), template units.
     """
     v = np.asarray(vertices, np.float64)
-    lo, hi = v.min(axis=0), v.max(axis=0)
+    cols = v.T  # per-column extremes: numpy's axis-0 min/max of an (N, 3) array is several times slower
+    lo = np.array([c.min() for c in cols])
+    hi = np.array([c.max() for c in cols])
     h = hi[1] - lo[1]
     brows = v[np.asarray(landmark_ids)[17:27], 1].max()
     top = hi[1]
@@ -94,7 +100,7 @@ def fringe_outline(rng: np.random.Generator, vertices: np.ndarray, landmark_ids:
     y_edge = np.where(np.arange(len(xs)) % 2 == 1, y_edge + notch, y_edge - rng.uniform(0.0, 0.08, len(xs)) * span)
     lift = 0.03 * h                               # in front of the skin, so the pose's turn keeps it on the face
     z_edge = _front_depth(v, xs, min(y_edge.min(), brows) - 0.05 * h, top) + lift
-    xt = np.linspace(-1.04 * a, 1.04 * a, 9)
+    xt = np.linspace(-1.04 * a, 1.04 * a, _TOP_POINTS)
     y_top = top + rng.uniform(0.05, 0.15) * h * (1.0 - 0.5 * (xt / a) ** 2)
     z_top = _front_depth(v, xt, top - 0.2 * span, top) + lift - 0.02 * h
     top_edge = np.stack([xt, y_top, z_top], axis=1)
@@ -121,7 +127,7 @@ def draw_fringe(img: np.ndarray, rng: np.random.Generator, vertices: np.ndarray,
     """
     outline, tips, roots = fringe_outline(rng, vertices, landmark_ids, knobs)
     pix, tip_pix, root_pix = (project_points(p, pose, rotation)[0] for p in (outline, tips, roots))
-    k_top = 9
+    k_top = _TOP_POINTS
     px = img.shape[1] / 224.0
     colour = np.clip(np.asarray(hair, np.float64) * rng.uniform(0.9, 1.1, 3), 0, 255)
     line = np.array([20.0, 20.0, 25.0]) if ink else colour * 0.6

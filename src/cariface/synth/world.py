@@ -2,8 +2,8 @@
 
 Every sample's random numbers come from ``SeedSequence(seed, spawn_key=(index,))``
 (separate child streams for shape, pose and look; the optional teeth and fringe draw from
-streams of their own, ``default_rng([seed, index, 0x7EE7])`` and ``[seed, index, 0xF41]``), so a sample depends only on
-(seed, index, settings), never on the number of workers or on which samples
+streams of their own, ``default_rng([seed, index, 0x7EE7])`` and ``[seed, index, 0xF41]``),
+so a sample depends only on (seed, index, settings), never on the number of workers or on which samples
 were made before. Shapes are decoded in fixed chunks of ``batch_size``
 consecutive indices (the sparse solve is fastest batched).
 """
@@ -27,11 +27,11 @@ from cariface.utils.files import cache_root
 from cariface.assets.conventions import CONTOUR_TOPS, with_contour_top
 
 from .accessories import ACCESSORIES_OFF, draw_accessories
+from .fringe import FRINGE_OFF, FRINGE_STREAM, draw_fringe
 from .labels import extend_candidates, landmark_labels
 from .looks import BODY_V3, HEAD_LATE, LOOKS, PaintLayout, background, finish, head_extras, paint_map, sample_look, sample_shading
 from .render import RenderMesh, get_renderer
 from .shapes import DOMAINS, ShapeSampler, exaggeration_from_dict
-from .fringe import FRINGE_OFF, FRINGE_STREAM, draw_fringe
 from .teeth import TEETH_OFF, MouthPatchMesh, paint_teeth
 
 GENERATOR_VERSION = "synth-3"  # synth-3: head knobs (hair volume, ears), open mouths; synth-2 knobs reproduce synth-2
