@@ -5,19 +5,17 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import torch
 
 from cariface.geometry import camera
 from cariface.synth.accessories import draw_accessories, draw_glasses, draw_hat
+
+from .posing import posed_template
 
 SIZE = 128
 
 
 def _posed(toy_model, yaw=0.0):
-    verts = np.asarray(toy_model.template.vertices, np.float64)
-    span = np.ptp(verts[:, :2], axis=0).max()
-    pose = np.array([0.6 * SIZE / span, 0.0, yaw, 0.0, SIZE / 2, SIZE / 2])
-    return verts, pose, camera.pose_rotation(torch.as_tensor(pose)).numpy()
+    return posed_template(toy_model, SIZE, yaw)
 
 
 def _white():

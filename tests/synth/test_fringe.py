@@ -11,14 +11,13 @@ import torch
 from cariface.geometry import camera
 from cariface.synth.fringe import FRINGE_OFF, FRINGE_STREAM, draw_fringe, fringe_outline
 
+from .posing import posed_template
+
 SIZE = 128
 
 
 def _posed(toy_model, yaw=0.0):
-    verts = np.asarray(toy_model.template.vertices, np.float64)
-    span = np.ptp(verts[:, :2], axis=0).max()
-    pose = np.array([0.6 * SIZE / span, 0.0, yaw, 0.0, SIZE / 2, SIZE / 2])
-    return verts, pose, camera.pose_rotation(torch.as_tensor(pose)).numpy()
+    return posed_template(toy_model, SIZE, yaw)
 
 
 @pytest.mark.parametrize("length", [(0.3, 0.5), (0.9, 1.1)])
