@@ -192,7 +192,7 @@ def test_occluders_are_seeded_flat_rectangles_that_keep_the_labels():
     assert len(seen) > 3  # the holes vary from seed to seed
 
 
-@pytest.mark.parametrize("bad", [{"erase_p": 1.5}, {"erase_holes": [0, 2]}, {"erase_holes": [3, 1]}, {"erase_holes": [1.5, 3]},
+@pytest.mark.parametrize("bad", [{"erase_p": 1.5}, {"erase_holes": [0, 2]}, {"erase_holes": [3, 1]}, {"erase_holes": [1.5, 3]}, {"erase_holes": [1, float("nan")]},
                                  {"erase_size": [0.0, 0.2]}, {"erase_size": [0.2, 1.0]}])
 def test_occluder_settings_are_checked(bad):
     with pytest.raises(ValueError, match="erase"):

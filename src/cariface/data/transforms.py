@@ -68,7 +68,7 @@ class AugmentConfig:
     erase_size: tuple[float, float] = (0.08, 0.25)
 
     def __post_init__(self):
-        if any(isinstance(v, bool) or float(v) != int(v) for v in self.erase_holes):
+        if any(isinstance(v, bool) or not float(v).is_integer() for v in self.erase_holes):
             raise ValueError(f"augment.erase_holes must be two whole numbers (lo, hi), got {self.erase_holes}")
         n_lo, n_hi = (int(v) for v in self.erase_holes)
         e_lo, e_hi = (float(v) for v in self.erase_size)
