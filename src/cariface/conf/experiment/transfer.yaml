@@ -1,7 +1,9 @@
 # @package _global_
 # Best synthetic-only recipe for real caricatures on a 2-core CPU machine (budget 2 hours,
-# data generation included; 119 minutes measured, real dev set 9.4 % NME iod at crop 1.2 the way
-# predict runs the checkpoint, 10.3 % in one pass: docs/sim2real.md): the synth-3 world with caricature proportions and clothes, 12,000 samples
+# data generation included; 119 minutes measured on one 2-core VM, about 3 hours estimated on a
+# slower one that trains at 0.64 instead of 1.04 steps per second;
+# real dev set 9.5 % NME iod at crop 1.2 the way predict runs the checkpoint, 10.3 % in one pass:
+# docs/sim2real.md): the synth-3 world with caricature proportions and clothes, 12,000 samples
 # at 128 px with the real annotators' contour-top convention, an ImageNet-pretrained EfficientNet-Lite0 version of the paper's network with the
 # 2D landmark head and the test-time flip, 6,500 steps of 16 at a constant rate that decays
 # linearly over the last fifth, crops whose scale and centre vary, art-filter re-drawings, context masks; the
