@@ -102,9 +102,9 @@ def test_demo_uses_the_transfer_world_and_augmentation_at_a_smaller_budget(tmp_p
     for cfg in (demo, transfer):
         assert cfg.data.crop_scale_jitter >= 0.2 and cfg.data.augment.style_p > 0
         # the world is synth-3's default mix: no synth knob is overridden besides size, count, the
-        # clothes and (transfer) the contour-top label convention and the caricature proportions
+        # clothes, the fringes, the contour-top label convention and the caricature proportions
         assert set(cfg.data.synthetic) <= {"num_samples", "seed", "image_size", "workers", "contour_top", "exaggeration",
-                                           "body"}
+                                           "body", "fringe"}
         assert cfg.callbacks.real_transfer.folder and cfg.callbacks.model_checkpoint.monitor == "val/nme_iod"
     assert demo.trainer.max_steps < transfer.trainer.max_steps
     from omegaconf import OmegaConf
@@ -121,6 +121,7 @@ def test_demo_uses_the_transfer_world_and_augmentation_at_a_smaller_budget(tmp_p
         world[cfg.task_name] = merge_settings(knobs)  # knobs the generator knows
     assert world["demo"] == world["transfer"]
     assert world["demo"]["contour_top"] == "eye_corner" and world["demo"]["body"]["collar"] > 0
+    assert world["demo"]["fringe"]["p"] == 0.5  # since the eighteenth landing (docs/sim2real.md)
     ex = world["demo"]["exaggeration"]
     assert ex["artist"]["proportions"] > 0 and ex["augmented"]["proportions"] > 0
     assert demo.data.synthetic.num_samples < transfer.data.synthetic.num_samples

@@ -30,6 +30,8 @@ data:
       shoulder_width: [1.0, 1.8]  # at crop 1.2, 14.7 -> 14.2 % at 1.4 (docs/sim2real.md)
       collar: 0.5
       suit: 0.4
+    fringe:                # hair over the forehead on half the heads with hair (cariface.synth.fringe): two
+      p: 0.5               # same-machine seed pairs FRINGE_FIGURES
   image_size: 128
   batch_size: 16
   num_workers: 1
