@@ -1,9 +1,9 @@
 # @package _global_
 # Best synthetic-only recipe for real caricatures on a 2-core CPU machine (budget 2 hours,
-# data generation included; 119 minutes measured on one 2-core VM, about 3 hours estimated on a
-# slower one that trains at 0.64 instead of 1.04 steps per second;
-# real dev set 9.5 % NME iod at crop 1.2 the way predict runs the checkpoint, 10.3 % in one pass:
-# docs/sim2real.md): the synth-3 world with caricature proportions and clothes, 12,000 samples
+# data generation included; 82 minutes measured on the fastest 2-core VM, 119 on another, about
+# 3 hours estimated on one that trains at 0.64 steps per second; real dev set 9.6 / 9.5 % NME
+# iod at crop 1.2 over seeds 0 / 1 the way predict runs the checkpoint, 10.0 / 10.5 % in one pass:
+# docs/sim2real.md): the synth-3 world with caricature proportions, clothes and fringes, 12,000 samples
 # at 128 px with the real annotators' contour-top convention, an ImageNet-pretrained EfficientNet-Lite0 version of the paper's network with the
 # 2D landmark head and the test-time flip, 6,500 steps of 16 at a constant rate that decays
 # linearly over the last fifth, crops whose scale and centre vary, art-filter re-drawings, context masks; the
@@ -31,7 +31,7 @@ data:
       collar: 0.5
       suit: 0.4
     fringe:                # hair over the forehead on half the heads with hair (cariface.synth.fringe): two
-      p: 0.5               # same-machine seed pairs FRINGE_FIGURES
+      p: 0.5               # same-machine seed pairs, 9.60 / 9.49 % at crop 1.2 against 9.92 / 9.66 without
   image_size: 128
   batch_size: 16
   num_workers: 1
