@@ -2,6 +2,7 @@
 
     .venv/bin/python benchmarks/bench_predict.py [--ckpt CKPT] [--images DIR] [--batches 1 32] [--threads 2]
                                                  [--threads 1 --clock cpu] [--no-flip] [--no-onnx] [--onnx-dtype float64]
+                                                 [--paired ROUNDS]
 
 Stages, per image: decode (read the file), detect (dlib HOG), crop (warp + normalise),
 network + solve (eager: encoder, decoder, sparse mesh solve, contour rule, projection;
@@ -75,6 +76,27 @@ def _time(fn, repeats: int) -> float:
     return best
 
 
+def _paired(base, pipe, repeats: int) -> tuple[float, float, float]:
+    """Interleaved timing of two functions: (median, 25th, 75th percentile) of pipe / base per round.
+
+    Each round times both, in alternating order, so a slow spell of the machine (another
+    tenant, a frequency change) lands on both sides of one ratio instead of on one block of
+    repeats; the spread of the ratio over the rounds says how far the figure can be trusted.
+    """
+    ratios = []
+    for r in range(repeats):
+        first, second = (base, pipe) if r % 2 == 0 else (pipe, base)
+        t0 = CLOCK()
+        first()
+        t1 = CLOCK()
+        second()
+        t2 = CLOCK()
+        tb, tp = (t1 - t0, t2 - t1) if r % 2 == 0 else (t2 - t1, t1 - t0)
+        ratios.append(tp / tb)
+    q25, med, q75 = np.percentile(ratios, [25, 50, 75])
+    return float(med), float(q25), float(q75)
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ckpt", default=None)
@@ -84,6 +106,9 @@ def main(argv=None) -> None:
     ap.add_argument("--batches", type=int, nargs="+", default=[1, 32])
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--paired", type=int, default=0, metavar="ROUNDS",
+                    help="also time the pipeline against the backbone in ROUNDS interleaved rounds and print the "
+                         "median ratio with its quartiles (steadier than a ratio of two best-of blocks)")
     ap.add_argument("--clock", choices=("wall", "cpu"), default="wall",
                     help="cpu: this thread's CPU time, with --threads 1 (robust on a machine busy with other "
                          "work, where wall-clock times of multi-threaded torch swing many-fold)")
@@ -129,7 +154,7 @@ def main(argv=None) -> None:
         print(f"{'stage':38s} " + " ".join(f"{'batch ' + str(b):>12s}" for b in args.batches) + "   (ms per image)")
         for k in ("decode", "detect (dlib HOG)", "crop", "files (txt, 2 obj, json, overlay)"):
             print(f"{k:38s} " + " ".join(f"{1e3 * rows[k]:12.1f}" for _ in args.batches))
-        table = {}
+        table, paired = {}, {}
         for b in args.batches:
             x = x_all[:b] if len(x_all) >= b else x_all.repeat((b + len(x_all) - 1) // len(x_all), 1, 1, 1)[:b]
             with torch.no_grad():
@@ -145,6 +170,9 @@ def main(argv=None) -> None:
                 table[b]["network + solve, eager torch"] = _time(lambda: pred.run_network(x), args.repeats) / b
                 if ort is not None:
                     table[b][ONNX] = _time(lambda: ort(x), args.repeats) / b
+                if args.paired:
+                    ref = (lambda: pred.model.encoder(both)) if flips else (lambda: pred.model.encoder(x))
+                    paired[b] = _paired(ref, lambda: pred.run_network(x), args.paired)
         for k in table[args.batches[0]]:
             print(f"{k:38s} " + " ".join(f"{1e3 * table[b][k]:12.1f}" for b in args.batches))
         for b in args.batches:
@@ -157,6 +185,12 @@ def main(argv=None) -> None:
                     if ONNX in t else "")
             print(f"batch {b}: crop + network + solve = {1e3 * pipe:.1f} ms = {pipe / back:.2f}x the bare backbone "
                   f"(goal <= 1.3){mirror}; with decode {(pipe + rows['decode']) / back:.2f}x{onnx}")
+            if b in paired:
+                med, q25, q75 = paired[b]
+                crop = rows["crop"] / (t[MIRROR] if flips else back)
+                print(f"batch {b}, {args.paired} interleaved rounds: network + solve = {med:.2f}x (quartiles "
+                      f"{q25:.2f}-{q75:.2f}) the {'backbone on the crop and its mirror' if flips else 'bare backbone'}"
+                      f"; with the crop (best-of ratio {crop:.2f}) {med + crop:.2f}x (goal <= 1.3)")
 
 
 def _timed_checkpoint(args, model, tmp: Path) -> Path:
