@@ -1,12 +1,13 @@
 # @package _global_
-# The README's main job on a 2-core CPU machine in about 15 minutes, from nothing (913 s measured,
-# docs/sim2real.md): generates 3,000 synthetic caricatures at 128 px with the `transfer` recipe's
-# world (caricature proportions, the real annotators' contour-top convention, necks and clothes),
+# The README's main job on a 2-core CPU machine in 12-24 minutes by the machine, from nothing (729 s
+# measured on the fastest, docs/sim2real.md): generates 3,000 synthetic caricatures at 128 px with the
+# `transfer` recipe's world (caricature proportions, the real annotators' contour-top convention, necks
+# and clothes, fringes),
 # trains an EfficientNet-Lite0 (ImageNet) version of the network with the 2D landmark head for
 # 800 steps (batch 16, the rate decaying over the last fifth), tests the checkpoint best on
 # validation (the paper tests its last one; docs/training.md) and prints the test figures beside
 # the mean-shape baseline.  python -m cariface.train +experiment=demo
-# Real dev set (NME iod, crops 1.0 / 1.2 / 1.4): 13.5 / 15.9 / 20.2 % in one pass, 14.5 / 14.8 / 16.7 %
+# Real dev set (NME iod, crops 1.0 / 1.2 / 1.4): 13.9 / 16.0 / 20.4 % in one pass, 14.5 / 14.7 / 16.7 %
 # the way the Predictor runs it (one masked refinement pass, model.predict_refine).
 # Choices (and the paper's values) in docs/training.md.
 defaults:
