@@ -121,7 +121,7 @@ def test_demo_uses_the_transfer_world_and_augmentation_at_a_smaller_budget(tmp_p
         world[cfg.task_name] = merge_settings(knobs)  # knobs the generator knows
     assert world["demo"] == world["transfer"]
     assert world["demo"]["contour_top"] == "eye_corner" and world["demo"]["body"]["collar"] > 0
-    assert world["demo"]["fringe"]["p"] == 0.5  # since the eighteenth landing (docs/sim2real.md)
+    assert world["demo"]["fringe"]["p"] == 0.5  # since 2026-12-18 (docs/sim2real.md)
     ex = world["demo"]["exaggeration"]
     assert ex["artist"]["proportions"] > 0 and ex["augmented"]["proportions"] > 0
     assert demo.data.synthetic.num_samples < transfer.data.synthetic.num_samples

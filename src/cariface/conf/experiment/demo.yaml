@@ -31,8 +31,8 @@ data:
       shoulder_width: [1.0, 1.8]
       collar: 0.5
       suit: 0.4
-    fringe:                # fringes, as in `transfer` (docs/sim2real.md): seeds 0 / 1 / 2 score 14.59 / 14.69 /
-      p: 0.5               # 14.33 % at crop 1.2 the recommended way, against 14.80 / 14.94 / 16.47 without
+    fringe:                # fringes, as in `transfer` (docs/sim2real.md): on one VM seeds 0 / 1 / 2 scored 14.59 /
+      p: 0.5               # 14.69 / 14.33 % at crop 1.2 the recommended way, against 14.80 / 14.94 / 16.47 without
   image_size: 128
   batch_size: 16
   num_workers: 1
