@@ -8,7 +8,8 @@ except through the box where that is the protocol):
 * ``gt box``: the crop around the true landmarks' box (the training crop rule), one pass;
 * ``gt box + refine N``: the same, then N re-crops from the predicted landmarks (each N of ``--refine``);
 * ``detector D, refine N``: the box of detector D (``--detectors``; ``accurate`` is the chain
-  dlib CNN -> dlib HOG, ``auto`` the chain dlib HOG -> HOG retry -> dlib CNN) mapped by the
+  BlazeFace -> dlib CNN -> dlib HOG, ``auto`` the chain BlazeFace -> dlib HOG -> HOG retry -> dlib CNN,
+  ``blazeface`` that stage alone) mapped by the
   calibration of the stage that found it, N re-crops from the prediction; an image where no
   face is found falls back to the whole picture and is scored like the others (counted in
   "faces found");

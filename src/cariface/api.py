@@ -1,7 +1,7 @@
 """The user facade: a checkpoint in, landmarks, meshes and files out.
 
     from cariface import Predictor
-    pred = Predictor.from_checkpoint("best.ckpt", detector="accurate")   # optional (accurate: CNN, then HOG)
+    pred = Predictor.from_checkpoint("best.ckpt", detector="accurate")   # optional (accurate: BlazeFace, CNN, HOG)
     out = pred.predict("face.jpg")                 # or an (H, W, 3) uint8 RGB array; box= / landmarks= optional
     out.landmarks, out.vertices_image              # (68, 2) image px, (V, 3) posed mesh in image px
     out.save("results", "face", image)             # NAME.txt / .obj / _canonical.obj / .json / _overlay.jpg

@@ -36,10 +36,12 @@ def test_folder_reports_corrupt_and_faceless_and_exit_status(tiny_ckpt, tmp_path
     assert "blank.jpg" in summary["face_not_found"]
     blank = json.loads((tmp_path / "out/blank.json").read_text())
     assert blank["box_source"] == "whole_image" and blank["detector"] == "auto" and blank["detector_stage"] is None
-    # the face-less image went through the whole chain, in order (the CNN stage only where installed)
+    # the face-less image went through the whole chain, in order (BlazeFace and the CNN stage where installed)
     stages = [t["stage"] for t in blank["detector_stages"]]
-    assert stages[:2] == ["dlib_hog", "dlib_hog_retry"] and stages[2:] in ([], ["dlib_mmod"])
-    assert (stages[2:] == []) == ("dlib_mmod" in blank.get("detector_stages_skipped", {}))
+    skipped = blank.get("detector_stages_skipped", {})
+    first = [] if "blazeface" in skipped else ["blazeface"]
+    assert stages[:len(first) + 2] == first + ["dlib_hog", "dlib_hog_retry"]
+    assert stages[len(first) + 2:] == ([] if "dlib_mmod" in skipped else ["dlib_mmod"])
     # every processed image is listed under how its box was found
     assert sorted(sum(summary["found_by"].values(), [])) == ["blank.jpg", "good0.png", "good1.png"]
     assert "blank.jpg" in summary["found_by"]["whole_image"]

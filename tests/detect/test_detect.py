@@ -80,6 +80,13 @@ def test_opencv_haar_needs_a_cascade_classifier():
             make_detector("opencv_haar")
 
 
+def _blazeface_first() -> list[str]:
+    """The chains' first stage where TensorFlow Lite is installed (a main dependency on Linux)."""
+    import importlib.util
+
+    return ["blazeface"] if importlib.util.find_spec("ai_edge_litert") else []
+
+
 class _Stage:
     """A stage of a chain: fixed boxes, its own calibration, and a log of the calls in order."""
 
@@ -126,15 +133,17 @@ def test_auto_chain_on_a_faceless_image_tries_every_stage(monkeypatch, tmp_path)
     monkeypatch.setenv("CARIFACE_MMOD_MODEL", str(tmp_path / "absent.dat"))
     chain = make_detector("auto")
     assert isinstance(chain, DetectorChain) and chain.name == "auto"
-    assert [s.name for s in chain.stages] == ["dlib_hog", "dlib_hog_retry"]
-    assert all(isinstance(s, DlibHOG) for s in chain.stages)
-    assert chain.stages[1].threshold < chain.stages[0].threshold  # the retry is more permissive
+    first = _blazeface_first()
+    assert [s.name for s in chain.stages] == first + ["dlib_hog", "dlib_hog_retry"]
+    hog = chain.stages[len(first):]
+    assert all(isinstance(s, DlibHOG) for s in hog)
+    assert hog[1].threshold < hog[0].threshold  # the retry is more permissive
     assert "dlib_mmod" in chain.skipped and "absent.dat" in chain.skipped["dlib_mmod"]
     rng = np.random.default_rng(0)
     grey = np.repeat(rng.integers(90, 110, (90, 120, 1), dtype=np.uint8), 3, axis=2)
     res = chain.detect_staged(grey)
     assert res.stage is None and res.boxes.shape == (0, 5)
-    assert [t["stage"] for t in res.tried] == ["dlib_hog", "dlib_hog_retry"]
+    assert [t["stage"] for t in res.tried] == first + ["dlib_hog", "dlib_hog_retry"]
     # asked for explicitly, missing weights are an error naming the file
     with pytest.raises(FileNotFoundError, match="absent.dat"):
         make_detector("dlib_mmod")
@@ -146,11 +155,12 @@ def test_accurate_chain_without_cnn_weights_runs_as_the_hog_stages(monkeypatch, 
 
     monkeypatch.setenv("CARIFACE_MMOD_MODEL", str(tmp_path / "absent.dat"))
     chain = make_detector("accurate")
-    assert chain.name == "accurate" and [s.name for s in chain.stages] == ["dlib_hog", "dlib_hog_retry"]
-    assert all(isinstance(s, DlibHOG) for s in chain.stages)
+    first = _blazeface_first()
+    assert chain.name == "accurate" and [s.name for s in chain.stages] == first + ["dlib_hog", "dlib_hog_retry"]
+    assert all(isinstance(s, DlibHOG) for s in chain.stages[len(first):])
     assert "absent.dat" in chain.skipped["dlib_mmod"]
     res = chain.detect_staged(np.full((90, 120, 3), 100, np.uint8))
-    assert res.stage is None and [t["stage"] for t in res.tried] == ["dlib_hog", "dlib_hog_retry"]
+    assert res.stage is None and [t["stage"] for t in res.tried] == first + ["dlib_hog", "dlib_hog_retry"]
     # weights named explicitly and missing: an error, not a quiet fallback
     with pytest.raises(FileNotFoundError, match="named.dat"):
         accurate_chain(mmod=tmp_path / "named.dat")
@@ -179,12 +189,15 @@ def test_dlib_mmod_finds_a_caricature():
     x0, y0, x1, y1 = boxes[0, :4]
     c = (lm.min(0) + lm.max(0)) / 2  # the box is on the face: it holds the landmarks' centre
     assert x0 < c[0] < x1 and y0 < c[1] < y1
+    first = _blazeface_first()
     chain = make_detector("auto")
-    assert [s.name for s in chain.stages] == ["dlib_hog", "dlib_hog_retry", "dlib_mmod"] and not chain.skipped
-    # the accurate chain asks the CNN first and keeps its box; plain HOG (no retry) is its fallback
+    assert [s.name for s in chain.stages] == first + ["dlib_hog", "dlib_hog_retry", "dlib_mmod"]
+    assert not chain.skipped or list(chain.skipped) == ["blazeface"]
+    # after BlazeFace the accurate chain asks the CNN and keeps its box; plain HOG (no retry) is its fallback
     accurate = make_detector("accurate", max_side=320)
-    assert [s.name for s in accurate.stages] == ["dlib_mmod", "dlib_hog"] and not accurate.skipped
-    res = accurate.detect_staged(img)
+    assert [s.name for s in accurate.stages] == first + ["dlib_mmod", "dlib_hog"]
+    cnn_only = type(accurate)(accurate.stages[len(first):], name="accurate")
+    res = cnn_only.detect_staged(img)
     assert res.stage == "dlib_mmod" and [t["stage"] for t in res.tried] == ["dlib_mmod"]
     np.testing.assert_allclose(res.boxes[0, :4], boxes[0, :4], atol=1.0)
-    assert res.calibration == accurate.stages[0].calibration
+    assert res.calibration == accurate.stages[len(first)].calibration

@@ -5,9 +5,9 @@
 ckpt_path: ???
 input: ???                 # an image file or a folder of images (jpg, png, webp, bmp, tif)
 out: ???                   # output folder
-detector: accurate         # accurate (CNN, then HOG; seconds per image; without the CNN weights: HOG, HOG retry) |
-                           # auto (HOG, HOG retry, CNN if installed; about 0.1 s) | dlib_hog | dlib_mmod | opencv_haar |
-                           # none (whole image); docs/predict.md
+detector: accurate         # accurate (BlazeFace, then the CNN, then HOG; without the CNN weights: HOG, HOG retry) |
+                           # auto (BlazeFace, HOG, HOG retry, CNN if installed) | blazeface (about 5 ms) | dlib_hog |
+                           # dlib_mmod | opencv_haar | none (whole image); docs/predict.md
 refine_passes: null        # re-crops from the predicted landmarks after the first pass (null: the checkpoint's
                            # model.predict_refine, 0 for checkpoints without one; docs/predict.md)
 refine_context: checkpoint # in refinement passes, paint outside this x the predicted landmark box flat (e.g. 1.0,
