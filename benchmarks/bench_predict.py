@@ -4,7 +4,8 @@
                                                  [--threads 1 --clock cpu] [--no-flip] [--no-onnx] [--onnx-dtype float64]
                                                  [--paired ROUNDS]
 
-Stages, per image: decode (read the file), detect (dlib HOG), crop (warp + normalise),
+Stages, per image: decode (read the file), detect (each of ``--detectors``, default BlazeFace, the
+chains' first stage, and dlib HOG), crop (warp + normalise),
 network + solve (eager: encoder, decoder, sparse mesh solve, contour rule, projection;
 ``Predictor.run_network``), the same through to the landmarks in ONNX Runtime
 (``cariface.export``), and files (``Prediction.save`` with the overlay). The bare
@@ -101,6 +102,7 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ckpt", default=None)
     ap.add_argument("--images", default=None)
+    ap.add_argument("--detectors", nargs="+", default=["blazeface", "dlib_hog"], help="detectors to time")
     ap.add_argument("--num-images", type=int, default=32)
     ap.add_argument("--image-size", type=int, default=128)
     ap.add_argument("--batches", type=int, nargs="+", default=[1, 32])
@@ -138,8 +140,12 @@ def main(argv=None) -> None:
     rows: dict[str, float] = {}
     rgbs = []
     rows["decode"] = _time(lambda: rgbs.__setitem__(slice(None), [read_image(p) for p in paths]), 1) / len(paths)
-    det = make_detector("dlib_hog")
-    rows["detect (dlib HOG)"] = _time(lambda: [det.detect(im) for im in rgbs], 1) / len(paths)
+    detect_rows = []
+    for name in args.detectors:
+        det = make_detector(name)
+        det.detect(rgbs[0])  # warm-up: a TensorFlow Lite interpreter plans its first call
+        detect_rows.append(f"detect ({name})")
+        rows[detect_rows[-1]] = _time(lambda: [det.detect(im) for im in rgbs], 1) / len(paths)
     firsts = [pred.first_crop(im) for im in rgbs]  # whole-image crops: detection is timed on its own
     crops = []
     rows["crop"] = _time(lambda: crops.__setitem__(slice(None), [pred._crop_tensor(im, f[0]) for im, f in
@@ -152,7 +158,7 @@ def main(argv=None) -> None:
         p0 = pred.predict_batch(rgbs[:1])[0]
         rows["files (txt, 2 obj, json, overlay)"] = _time(lambda: p0.save(tmp, "bench", rgbs[0]), args.repeats)
         print(f"{'stage':38s} " + " ".join(f"{'batch ' + str(b):>12s}" for b in args.batches) + "   (ms per image)")
-        for k in ("decode", "detect (dlib HOG)", "crop", "files (txt, 2 obj, json, overlay)"):
+        for k in ("decode", *detect_rows, "crop", "files (txt, 2 obj, json, overlay)"):
             print(f"{k:38s} " + " ".join(f"{1e3 * rows[k]:12.1f}" for _ in args.batches))
         table, paired = {}, {}
         for b in args.batches:

@@ -263,3 +263,26 @@ def test_refinement_until_the_crop_settles(tmp_path):
     assert every.passes == 5 and "refine_tol" not in every.info
     with pytest.raises(ValueError, match="refine_tol"):
         Predictor.from_checkpoint(ckpt, refine_tol=-0.1)
+
+
+def test_blazeface_in_folder_workers_matches_this_process(tiny_ckpt, face_model, tmp_path):
+    """Detection in forked DataLoader workers (each builds its own TensorFlow Lite interpreter) gives the
+    boxes it gives in this process, and the chain's first stage finds the synthetic faces."""
+    pytest.importorskip("ai_edge_litert")
+    from cariface import Predictor
+    from cariface.data.formats import read_release
+    from cariface.synth.dataset import generate_dataset
+
+    syn = generate_dataset(tmp_path / "syn", 4, seed=0, progress=False, face_model=face_model, image_size=128,
+                           test_fraction=0.0)
+    paths = [r.image_path for r in read_release(syn, "train")[0]]
+    pred = Predictor.from_checkpoint(tiny_ckpt, detector="accurate")
+    here = {p: r for p, r, _ in pred.predict_folder(paths, batch_size=2, num_workers=0)}
+    there = {p: r for p, r, _ in pred.predict_folder(paths, batch_size=2, num_workers=2)}
+    assert sorted(map(str, here)) == sorted(map(str, there)) == sorted(map(str, paths))
+    found = [p for p, r in here.items() if r.face_found]
+    assert len(found) >= 3 and all(here[p].info["detector_stage"] == "blazeface" for p in found)
+    for p in paths:
+        assert here[p].box_source == there[p].box_source
+        if here[p].face_found:
+            np.testing.assert_allclose(there[p].info["detector_box"], here[p].info["detector_box"], atol=1e-4)

@@ -119,6 +119,31 @@ def test_inference_fold_equals_the_two_layers():
         torch.testing.assert_close(dec(code[:1]), _dense(dec, code[:1]), atol=1e-5, rtol=1e-5)
 
 
+def test_inference_fold_reads_each_faces_rows_at_small_batches():
+    """Two and three faces (the flip pair, one with no active unit): the per-face sparse sums equal the layers."""
+    torch.manual_seed(1)
+    dec = ShapeDecoder(40, in_dim=12, hidden=(60, 20))
+    with torch.no_grad():
+        w = dec.body[0].weight.abs_()  # positive weights: a negative code turns every unit off
+        # units 0-9 on for both faces below, 10-19 for the first only, the rest off
+        offset = torch.full((60,), -0.2)
+        offset[:10], offset[10:20] = 0.2, 0.01
+        dec.body[0].bias.copy_(-0.5 * w.sum(1) + offset)
+        dec.last.weight.normal_()
+    code = torch.stack([torch.full((12,), 0.5), torch.full((12,), 0.49), torch.full((12,), -1.0)])
+    with torch.no_grad():
+        counts = (dec.body[1](dec.body[0](code)) > 0).sum(1)
+        assert counts.tolist() == [20, 10, 0]  # 30 rows of 60 read: the per-face sparse path is taken
+        two, three = dec(code[:2]), dec(code)
+    torch.testing.assert_close(two, _dense(dec, code[:2]), atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(three, _dense(dec, code), atol=1e-5, rtol=1e-5)
+    # the face with no active unit sits between two that have some: its empty bag gives the bias alone
+    mixed = code[[0, 2, 1]]
+    with torch.no_grad():
+        got = dec(mixed)
+    torch.testing.assert_close(got, _dense(dec, mixed), atol=1e-5, rtol=1e-5)
+
+
 def test_inference_fold_follows_the_weights():
     """The cached fold is rebuilt after an optimiser step and after load_state_dict."""
     torch.manual_seed(0)

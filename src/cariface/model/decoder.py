@@ -160,26 +160,36 @@ class ShapeDecoder(nn.Module):
         return cached[1], cached[2]
 
     def _forward_folded(self, code: torch.Tensor) -> torch.Tensor:
-        """(B, in_dim) -> (B, 9V) without autograd: the folded layers, reading only the active rows at B = 1.
+        """(B, in_dim) -> (B, 9V) without autograd: the folded layers, reading only the active rows at small B.
 
         After the ReLU most of the 300 values are zero (about 80 % on real caricatures
         for the transfer checkpoint), and a zero contributes nothing: for one face the
         product is a weighted sum of the active rows of the folded matrix
-        (``embedding_bag``), which reads a fifth of the ~60 MB it would otherwise.
-        Wider batches activate the union of their rows: one dense product there (and on GPUs).
+        (``embedding_bag``), which reads a fifth of the ~60 MB it would otherwise. A few
+        faces (a crop and its mirror: the test-time flip) each read their own active rows,
+        as long as that is fewer rows than the matrix has. Wider batches: one dense product
+        (and on GPUs).
         """
         wt, bias = self._folded()
         r = self.body[:-1](code).to(wt.dtype)  # the ReLU's output (the code itself with one hidden layer)
         # a traced or exported graph keeps static shapes; on a GPU the dense product is cheap and
         # nonzero() would wait for the device
-        if code.shape[0] != 1 or code.device.type != "cpu" or _tracing():
+        B = code.shape[0]
+        if B > SPARSE_MAX_BATCH or code.device.type != "cpu" or _tracing():
             return torch.addmm(bias, r, wt)
-        idx = torch.nonzero(r[0]).reshape(-1)
-        if idx.numel() == 0:
-            return bias[None].clone()
-        offsets = torch.zeros(1, dtype=torch.long, device=idx.device)
-        out = nn.functional.embedding_bag(idx, wt, offsets, mode="sum", per_sample_weights=r[0, idx])
-        return out.add_(bias)
+        face, unit = torch.nonzero(r, as_tuple=True)  # row-major: each face's active units in turn
+        if unit.numel() == 0:
+            return bias.expand(B, -1).clone()
+        if B > 1 and unit.numel() >= wt.shape[0]:  # reading every row once is then cheaper
+            return torch.addmm(bias, r, wt)
+        offsets = torch.searchsorted(face, torch.arange(B, device=face.device))  # where each face's units start
+        out = nn.functional.embedding_bag(unit, wt, offsets, mode="sum", per_sample_weights=r[face, unit])
+        return out.add_(bias)  # a face with no active unit has an empty bag: zeros, then the bias
+
+
+# Batches up to this size read only their active rows of the folded matrix on the CPU (see
+# ShapeDecoder._forward_folded); wider ones would read most rows anyway and suit one dense product.
+SPARSE_MAX_BATCH = 4
 
 
 def _tracing() -> bool:
