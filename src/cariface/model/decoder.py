@@ -28,6 +28,10 @@ import numpy as np
 import torch
 from torch import nn
 
+# Batches up to this size read only their active rows of the folded matrix on the CPU (see
+# ShapeDecoder._forward_folded); wider ones would read most rows anyway and suit one dense product.
+SPARSE_MAX_BATCH = 4
+
 
 class ShapeDecoder(nn.Module):
     """MLP decoder from shape code to per-vertex DR.
@@ -185,11 +189,6 @@ class ShapeDecoder(nn.Module):
         offsets = torch.searchsorted(face, torch.arange(B, device=face.device))  # where each face's units start
         out = nn.functional.embedding_bag(unit, wt, offsets, mode="sum", per_sample_weights=r[face, unit])
         return out.add_(bias)  # a face with no active unit has an empty bag: zeros, then the bias
-
-
-# Batches up to this size read only their active rows of the folded matrix on the CPU (see
-# ShapeDecoder._forward_folded); wider ones would read most rows anyway and suit one dense product.
-SPARSE_MAX_BATCH = 4
 
 
 def _tracing() -> bool:
