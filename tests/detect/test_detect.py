@@ -192,7 +192,7 @@ def test_dlib_mmod_finds_a_caricature():
     first = _blazeface_first()
     chain = make_detector("auto")
     assert [s.name for s in chain.stages] == first + ["dlib_hog", "dlib_hog_retry", "dlib_mmod"]
-    assert not chain.skipped or list(chain.skipped) == ["blazeface"]
+    assert list(chain.skipped) == ([] if first else ["blazeface"])
     # after BlazeFace the accurate chain asks the CNN and keeps its box; plain HOG (no retry) is its fallback
     accurate = make_detector("accurate", max_side=320)
     assert [s.name for s in accurate.stages] == first + ["dlib_mmod", "dlib_hog"]

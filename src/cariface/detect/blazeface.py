@@ -113,6 +113,8 @@ class BlazeFace:
     Raises:
         ImportError: ``ai-edge-litert`` is not installed (``pip install ai-edge-litert``).
         FileNotFoundError: the weights file is missing.
+        ValueError: the file is not a loadable short-range BlazeFace model (naming it), or a
+            threshold or overlap outside (0, 1).
     """
 
     name = "blazeface"
