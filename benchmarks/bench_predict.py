@@ -125,6 +125,9 @@ def main(argv=None) -> None:
             ap.error("--clock cpu counts the calling thread only: use it with --threads 1")
         global CLOCK
         CLOCK = time.thread_time
+        import cv2
+
+        cv2.setNumThreads(0)  # OpenCV's own pool would do the crops' work where this clock does not look
 
     from cariface.data.formats import read_image
     from cariface.detect import make_detector

@@ -70,7 +70,7 @@ def bench(name: str, tpl, batch: int, repeats: int, device: str) -> None:
     V = tpl.num_vertices
     dm = models["sparse"]
     dr = dm.identity_dr(batch, torch.float32, dev) + 0.02 * torch.randn(batch, V, 9, device=dev)
-    T0 = dm.dr_to_transform(dr).detach()
+    T0 = dm.dr_to_transform(dr).detach().contiguous()
 
     def step(dm, x, fn):
         x = x.clone().requires_grad_(True)

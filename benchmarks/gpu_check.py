@@ -66,7 +66,7 @@ def solve_section(rows: list, dev: torch.device, size: dict, tpl) -> None:
     torch.manual_seed(0)
     ref = DeformationModel(tpl, backend="sparse")
     dr = ref.identity_dr(B, torch.float32, dev) + 0.02 * torch.randn(B, V, 9, device=dev)
-    T0 = ref.dr_to_transform(dr).detach()
+    T0 = ref.dr_to_transform(dr).detach().contiguous()
     measured = {}
     for backend in BACKENDS:
         try:

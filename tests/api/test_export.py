@@ -53,6 +53,9 @@ def test_onnx_landmarks_match_torch(tiny_ckpt, tmp_path, head, arch):
     np.testing.assert_array_equal(onnx_out["ids"], torch_out["ids"].numpy())
     assert np.abs(onnx_out["landmarks"] - torch_out["landmarks"].numpy()).max() < 1e-3  # crop px
     np.testing.assert_allclose(onnx_out["pose"], torch_out["pose"].numpy(), atol=1e-4)
+    one = ort(x[:1])  # one face: the graph's other branch of the decoder (its active rows only)
+    np.testing.assert_array_equal(one["ids"], torch_out["ids"][:1].numpy())
+    assert np.abs(one["landmarks"] - torch_out["landmarks"][:1].numpy()).max() < 1e-3
     with pytest.raises(ValueError, match="crops"):
         ort(np.zeros((1, 3, 8, 8), np.float32))
     with pytest.raises(ValueError, match="dtype"):
@@ -63,3 +66,16 @@ def _rgb(im):
     from cariface.api import _as_rgb
 
     return _as_rgb(im)
+
+
+def test_padded_rows_by_hand():
+    import scipy.sparse as sp
+
+    from cariface.model.landmark_graph import _padded_rows
+
+    m = sp.csr_matrix(np.array([[0.0, 2.0, 0.0, 3.0], [0.0, 0.0, 0.0, 0.0], [5.0, 0.0, 0.0, 0.0]]))
+    cols, vals = _padded_rows(m)
+    np.testing.assert_array_equal(cols, [[1, 3], [0, 0], [0, 0]])
+    np.testing.assert_array_equal(vals, [[2.0, 3.0], [0.0, 0.0], [5.0, 0.0]])
+    x = np.array([1.0, 10.0, 100.0, 1000.0])
+    np.testing.assert_array_equal((x[cols] * vals).sum(1), m @ x)  # the padding adds nothing

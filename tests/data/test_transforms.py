@@ -165,6 +165,12 @@ def test_tensor_round_trip():
     assert t.shape == (3, 10, 12) and t.dtype == torch.float32
     assert abs(float(t.mean())) < 1.0
     np.testing.assert_array_equal(to_image(t), img)
+    mean, std = np.array([0.485, 0.456, 0.406]), np.array([0.229, 0.224, 0.225])  # ImageNet's, by hand
+    want = ((img / 255.0 - mean) / std).transpose(2, 0, 1)
+    np.testing.assert_allclose(t.numpy(), want, atol=1e-5, rtol=0)
+    np.testing.assert_allclose(to_tensor(img[:, ::-1]).numpy(), want[:, :, ::-1], atol=1e-5, rtol=0)  # a view
+    with pytest.raises(ValueError, match=r"\(H, W, 3\)"):
+        to_tensor(np.zeros((4, 4, 4), np.uint8))
 
 
 def test_occluders_are_seeded_flat_rectangles_that_keep_the_labels():

@@ -195,3 +195,50 @@ def test_bad_backend_and_dr_shape_raise(cap_template, cap_dm):
         DeformationModel(cap_template, backend="magic")
     with pytest.raises(ValueError, match="dr must have shape"):
         cap_dm.decode(torch.zeros(2, cap_dm.num_vertices, 8))
+
+
+@pytest.mark.parametrize("batch", [1, 3])
+@pytest.mark.parametrize("dtype,atol", [(torch.float32, 2e-5), (torch.float64, 1e-12)])
+def test_decode_without_autograd_matches_the_differentiable_path(cap_dm, batch, dtype, atol):
+    """decode() without autograd goes from the DR's components straight to the solve's columns."""
+    g = torch.Generator().manual_seed(batch)
+    dr = cap_dm.identity_dr(batch, torch.float64) + 0.3 * torch.randn(batch, cap_dm.num_vertices, 9, generator=g,
+                                                                         dtype=torch.float64)
+    dr = dr.to(dtype)
+    with torch.no_grad():
+        fast, T_fast = cap_dm.decode(dr), cap_dm.dr_to_transform(dr)
+    leaf = dr.clone().requires_grad_(True)
+    slow, T_slow = cap_dm.decode(leaf), cap_dm.dr_to_transform(leaf)
+    assert fast.dtype == dtype and fast.shape == (batch, cap_dm.num_vertices, 3)
+    torch.testing.assert_close(T_fast, T_slow.detach(), atol=atol, rtol=0)
+    torch.testing.assert_close(fast, slow.detach(), atol=atol, rtol=0)
+    torch.testing.assert_close(fast.mean(1), torch.zeros(batch, 3, dtype=dtype), atol=10 * atol, rtol=0)  # centred
+
+
+def test_solve_of_transform_rows_checks_its_layout(cap_dm):
+    from cariface.geometry.solve import transform_solve_rows
+
+    N, _ = cap_dm._rhs_matrix(torch.device("cpu"), torch.float64)
+    with pytest.raises(ValueError, match=r"\(3, 3, B, "):
+        transform_solve_rows(torch.zeros(3, 3, 1, cap_dm.num_vertices + 1, dtype=torch.float64), N, cap_dm.solver())
+
+
+def test_rhs_parts_and_solve_rows_factor_the_solve(cap_dm):
+    """b_i = 1/2 f_i (T_i d_i + (sum_j c_ij T_j) q_i - sum_j c_ij T_j q_j) and C b give solve(T) at chosen vertices."""
+    g = torch.Generator().manual_seed(5)
+    dr = cap_dm.identity_dr(2, torch.float64) + 0.2 * torch.randn(2, cap_dm.num_vertices, 9, generator=g,
+                                                                     dtype=torch.float64)
+    T = cap_dm.dr_to_transform(dr).numpy()
+    q, d, A, f = cap_dm.rhs_parts()
+    assert q.shape == d.shape == (cap_dm.num_vertices, 3) and A.shape == (cap_dm.num_vertices,) * 2
+    assert set(np.unique(f)) == {0.0, 1.0} and (f == 0).sum() >= 1  # one pinned vertex per component
+    AT = np.einsum("ij,bjac->biac", A.toarray(), T)
+    AP = A.toarray() @ np.einsum("bjac,jc->bja", T, q)  # (V, V) @ (B, V, 3) broadcasts over the batch
+    b = 0.5 * f[None, :, None] * (np.einsum("bjac,jc->bja", T, d) + np.einsum("biac,ic->bia", AT, q) - AP)
+    ids = [0, 5, cap_dm.num_vertices - 1]
+    C = cap_dm.solve_rows(ids)
+    assert C.shape == (3, cap_dm.num_vertices)
+    np.testing.assert_allclose(np.einsum("kj,bja->bka", C, b), cap_dm.solve(torch.as_tensor(T))[:, ids].numpy(),
+                               atol=1e-10, rtol=0)
+    with pytest.raises(ValueError, match="vertex ids"):
+        cap_dm.solve_rows([-1])

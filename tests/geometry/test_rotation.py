@@ -74,3 +74,22 @@ def test_exp_keeps_dtype_and_is_finite_at_zero(dtype):
     R.sum().backward()
     assert torch.isfinite(r.grad).all()
     torch.testing.assert_close(R.detach(), torch.eye(3, dtype=dtype).expand(2, 3, 3))
+
+
+@pytest.mark.parametrize("dtype,atol", [(torch.float32, 5e-6), (torch.float64, 1e-12)])
+def test_closed_form_without_autograd_matches_rodrigues_at_every_angle(dtype, atol):
+    """No gradient wanted: exp_so3 takes its own closed form (rodrigues_rows); with one, roma's."""
+    rng = np.random.default_rng(3)
+    axis = rng.normal(size=(11, 3))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    angle = np.array([0.0, 1e-30, 1e-9, 1e-4, 1e-2, 0.5, 2.0, math.pi - 1e-6, math.pi, 5.0, 20.0])[:, None]
+    r = axis * angle
+    R = exp_so3(torch.as_tensor(r, dtype=dtype))
+    assert R.dtype == dtype and not R.requires_grad
+    for got, want in zip(R.double().numpy(), r):
+        np.testing.assert_allclose(got, _rodrigues(want), atol=atol, rtol=0)
+    assert torch.equal(R[0], torch.eye(3, dtype=dtype))  # exactly the identity at 0
+    rg = torch.as_tensor(r, dtype=dtype).requires_grad_(True)
+    import roma
+
+    assert torch.equal(exp_so3(rg), roma.rotvec_to_rotmat(rg))  # the differentiable path is roma's

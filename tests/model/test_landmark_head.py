@@ -153,3 +153,26 @@ def test_flip_in_one_batch_equals_two_passes(points):
     for k in ("vertices", "pose", "head_landmarks"):
         torch.testing.assert_close(out[k], ref_out[k], atol=1e-5, rtol=1e-5)
     assert torch.equal(out["landmark_ids"], ref_out["landmark_ids"])
+
+
+def test_folded_batch_norms_give_the_heads_points_in_evaluation():
+    """Evaluation without autograd runs the blocks with each batch norm folded into its convolution."""
+    torch.manual_seed(0)
+    head = LandmarkHead(12, 20, num_points=5, width=16)
+    for block in head.body[1:]:  # statistics and affine terms far from the identity
+        bn = block[1]
+        bn.running_mean.uniform_(-1, 1)
+        bn.running_var.uniform_(0.2, 3)
+        bn.weight.data.uniform_(0.5, 2)
+        bn.bias.data.uniform_(-1, 1)
+    head.eval()
+    f8, f16 = torch.randn(2, 12, 8, 8), torch.randn(2, 20, 4, 4)
+    with torch.no_grad():
+        fast = head(f8, f16, 64)
+    slow = head(f8, f16, 64)  # autograd on: the modules themselves
+    torch.testing.assert_close(fast, slow.detach(), atol=1e-4, rtol=0)
+    with torch.no_grad():  # a weight update changes the fold
+        head.body[1][1].bias.add_(5.0)
+        moved = head(f8, f16, 64)
+    assert (moved - fast).abs().max() > 1e-3
+    torch.testing.assert_close(moved, head(f8, f16, 64).detach(), atol=1e-4, rtol=0)

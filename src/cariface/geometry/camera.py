@@ -31,6 +31,8 @@ import numpy as np
 import roma
 import torch
 
+from .rotation import exp_so3
+
 POSE_DIM = 6
 
 
@@ -50,7 +52,7 @@ def pose_rotation(pose: torch.Tensor) -> torch.Tensor:
         (..., 3, 3) rotation matrices, template frame -> camera frame.
     """
     _check_last(pose, POSE_DIM, "pose")
-    return roma.rotvec_to_rotmat(pose[..., 1:4])
+    return exp_so3(pose[..., 1:4])
 
 
 def make_pose(scale, rotation: torch.Tensor, translation: torch.Tensor) -> torch.Tensor:
@@ -91,7 +93,7 @@ def project(points: torch.Tensor, pose: torch.Tensor, rotation: torch.Tensor | N
             f"project expects points (B,N,3) and pose (B,6); got {tuple(points.shape)} and {tuple(pose.shape)}"
         )
     R = pose_rotation(pose) if rotation is None else rotation
-    cam = torch.einsum("bij,bnj->bni", R, points)
+    cam = torch.bmm(points, R.transpose(1, 2))  # (R p)^T = p^T R^T; einsum took three times as long at B = 1
     s = pose[:, 0, None]
     u = pose[:, None, 4] + s * cam[..., 0]
     v = pose[:, None, 5] - s * cam[..., 1]  # the one y flip: template y up -> image y down
@@ -164,7 +166,7 @@ def camera_depth(points: torch.Tensor, pose: torch.Tensor, rotation: torch.Tenso
     """Camera-frame z (towards the viewer) of template points: (B,N,3),(B,6) -> (B,N);
     ``rotation``: optional (B,3,3) ``pose_rotation(pose)``, as in :func:`project`."""
     R = pose_rotation(pose) if rotation is None else rotation
-    return torch.einsum("bj,bnj->bn", R[:, 2], points)
+    return torch.bmm(points, R[:, 2, :, None])[..., 0]
 
 
 def _axis(angle: torch.Tensor, axis: int) -> torch.Tensor:

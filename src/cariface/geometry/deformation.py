@@ -18,8 +18,8 @@ import torch
 from . import laplacian as lap
 from .normals import vertex_normals
 from .block_cholesky import BlockCholesky
-from .rotation import bfs_levels, exp_so3, log_so3, make_consistent, polar
-from .solve import DenseInverse, SparseCholesky, SPDSolver, csr_tensor, transform_solve
+from .rotation import bfs_levels, exp_so3, log_so3, make_consistent, polar, rodrigues_rows
+from .solve import DenseInverse, SparseCholesky, SPDSolver, csr_tensor, transform_solve, transform_solve_rows
 from .template import Template
 
 DR_DIM = 9
@@ -57,6 +57,35 @@ def sym_to_matrix(s: torch.Tensor) -> torch.Tensor:
     xx, xy, xz, yy, yz, zz = s.unbind(-1)
     rows = [torch.stack(r, dim=-1) for r in ((xx, xy, xz), (xy, yy, yz), (xz, yz, zz))]
     return torch.stack(rows, dim=-2)
+
+
+# S's upper-triangle slots (3 + the layout of sym_to_matrix) at each (row, column) of the 3 x 3 matrix
+_S_SLOTS = torch.tensor([3, 4, 5, 4, 6, 7, 5, 7, 8])
+
+
+# R's entries (a, b) in the order b, a: the stacked rows are R transposed
+_RT_ORDER = (0, 3, 6, 1, 4, 7, 2, 5, 8)
+
+
+def transform_rows(dr: torch.Tensor) -> torch.Tensor:
+    """``exp(r) S`` of DRs (B, V, 9) without autograd, one entry per row: (3, 3, B, V) ``[c, a, b, j] = T[b, j, a, c]``.
+
+    The same numbers as the differentiable path to float rounding. Laid out entry by entry,
+    every step is an elementwise operation on long contiguous rows; on the interleaved
+    (B, V, 3) layout the rotation alone took about a millisecond for one face. T transposed
+    (``S R^T``, S symmetric) is the order the solve's right-hand side reads (see
+    :func:`~cariface.geometry.solve.transform_solve_rows`).
+    """
+    B, V = dr.shape[:2]
+    if torch.onnx.is_in_onnx_export():  # a graph has no in-place copy into a view
+        comp = dr.reshape(B * V, DR_DIM).t()
+    else:
+        comp = dr.new_empty(DR_DIM, B * V)
+        comp.t().copy_(dr.reshape(B * V, DR_DIM))  # a strided write reads dr in order: faster than .t().contiguous()
+    R = rodrigues_rows(comp[0], comp[1], comp[2])
+    Rt = torch.stack([R[k] for k in _RT_ORDER]).view(1, 3, 3, -1)  # [-, b, a, n]
+    S = comp.index_select(0, _S_SLOTS.to(comp.device)).view(3, 3, 1, -1)  # [c, b, -, n]
+    return (S * Rt).sum(1).view(3, 3, B, V)  # sum over b of S[c, b] R[a, b]
 
 
 def matrix_to_sym(S: torch.Tensor) -> torch.Tensor:
@@ -292,9 +321,11 @@ class DeformationModel(torch.nn.Module):
 
     # ---------------------------------------------------------------- decode
     def dr_to_transform(self, dr: torch.Tensor) -> torch.Tensor:
-        """DR (B, V, 9) -> transforms T = exp(r) S, (B, V, 3, 3)."""
+        """DR (B, V, 9) -> transforms T = exp(r) S, (B, V, 3, 3) (without autograd a strided view)."""
         dr = self._check_last(dr, (DR_DIM,), "dr")
-        return exp_so3(dr[..., :3]) @ sym_to_matrix(dr[..., 3:])
+        if torch.is_grad_enabled() and dr.requires_grad:
+            return exp_so3(dr[..., :3]) @ sym_to_matrix(dr[..., 3:])
+        return transform_rows(dr).permute(2, 3, 1, 0)  # a strided view: the solve copies it anyway
 
     def solve(self, T: torch.Tensor) -> torch.Tensor:
         """Reconstruct vertices from local transforms by one prefactored SPD solve.
@@ -324,16 +355,61 @@ class DeformationModel(torch.nn.Module):
         Returns:
             H: (m, V, 3) float64 CPU tensor (one solve with m right-hand sides).
         """
+        ids = self._vertex_ids(ids)
+        V = self.num_vertices
+        y = self._centred_inverse_columns(ids)
+        _, nt = self._rhs_matrix(torch.device("cpu"), torch.float64)
+        return torch.mm(nt, y).t().reshape(ids.numel(), V, 3).contiguous()
+
+    def _vertex_ids(self, ids) -> torch.Tensor:
         ids = torch.as_tensor(np.asarray(ids), dtype=torch.long).reshape(-1)
         V = self.num_vertices
         if ids.numel() and (int(ids.min()) < 0 or int(ids.max()) >= V):
             raise ValueError(f"vertex ids must lie in [0, {V}), got range [{int(ids.min())}, {int(ids.max())}]")
-        # centred row k = (e_k - 1/V)^T A^-1 N; A is symmetric, so solve for the columns
+        return ids
+
+    def _centred_inverse_columns(self, ids: torch.Tensor) -> torch.Tensor:
+        """(m,) ids -> (V, m) float64: column k is ``A^-1 (e_k - 1/V)``, the centred row k of ``A^-1``."""
+        # centred row k = (e_k - 1/V)^T A^-1; A is symmetric, so solve for the columns
+        V = self.num_vertices
         e = torch.full((V, ids.numel()), -1.0 / V, dtype=torch.float64)
         e[ids, torch.arange(ids.numel())] += 1.0
-        y = self.solver("cpu").solve(e).to(torch.float64)
-        _, nt = self._rhs_matrix(torch.device("cpu"), torch.float64)
-        return torch.mm(nt, y).t().reshape(ids.numel(), V, 3).contiguous()
+        return self.solver("cpu").solve(e).to(torch.float64)
+
+    def solve_rows(self, ids) -> np.ndarray:
+        """The rows of the map from the right-hand side to the centred solution, for some vertices.
+
+        ``solve(T)[:, ids[i], a] = sum_j C[i, j] b[j, a]`` with ``b = N vec(T)`` (:meth:`rhs_parts`):
+        the same map as :meth:`vertex_rows` (``W = C N``), kept factored. C has V columns where W has
+        3V, so a graph without sparse products (ONNX) reads a third of the bytes.
+
+        Args:
+            ids: (k,) int vertex indices.
+        Returns:
+            C: (k, V) float64 numpy (centring included).
+        """
+        return self._centred_inverse_columns(self._vertex_ids(ids)).t().contiguous().numpy()
+
+    def rhs_parts(self) -> tuple[np.ndarray, np.ndarray, sp.csr_matrix, np.ndarray]:
+        """The right-hand side ``b = N vec(T)`` of :meth:`solve` in per-vertex terms.
+
+        ``b_i = 1/2 f_i (T_i d_i + (sum_j c_ij T_j) q_i - sum_j c_ij T_j q_j)``: the second and third
+        terms are one neighbour sum (adjacency A, entries c_ij) of the 12 numbers (T_j, T_j q_j) of
+        each vertex, which a graph without sparse products gathers in fewer, longer pieces than
+        N's (V, 3V) entries.
+
+        Returns:
+            q (V, 3) template vertices; d (V, 3) with ``d_i = sum_j c_ij (q_i - q_j)``;
+            A (V, V) scipy CSR of the cotangent weights c_ij; f (V,) 0 at pinned vertices, else 1.
+        """
+        q = self._verts
+        e = q[self.edges.src] - q[self.edges.dst]
+        d = np.zeros((self.num_vertices, 3))
+        np.add.at(d, self.edges.src, self.edges.weight[:, None] * e)
+        A = sp.coo_matrix((self.edges.weight, (self.edges.src, self.edges.dst)), shape=(self.num_vertices,) * 2).tocsr()
+        free = np.ones(self.num_vertices)
+        free[self._pins] = 0.0
+        return q.copy(), d, A, free
 
     def vertex_rows(self, ids) -> np.ndarray:
         """:meth:`vertex_operator` flattened for a dense product: (k,) ids -> W (k, 3V) float64 numpy,
@@ -342,8 +418,16 @@ class DeformationModel(torch.nn.Module):
         return self.vertex_operator(ids).reshape(ids.size, -1).numpy()
 
     def decode(self, dr: torch.Tensor) -> torch.Tensor:
-        """DR (B, V, 9) -> centred vertices (B, V, 3); ``solve(dr_to_transform(dr))``."""
-        return self.solve(self.dr_to_transform(dr))
+        """DR (B, V, 9) -> centred vertices (B, V, 3); ``solve(dr_to_transform(dr))``.
+
+        Without autograd the transforms never take the (B, V, 3, 3) layout: they go from the
+        DR's components to the solve's right-hand side in the order both read fastest.
+        """
+        if torch.is_grad_enabled() and dr.requires_grad:
+            return self.solve(self.dr_to_transform(dr))
+        dr = self._check_last(dr, (DR_DIM,), "dr")
+        N, _ = self._rhs_matrix(dr.device, dr.dtype)
+        return transform_solve_rows(transform_rows(dr), N, self.solver(dr.device, batch=dr.shape[0]))
 
     # --------------------------------------------------------------- combine
     def combine(self, w_R: torch.Tensor, w_S: torch.Tensor, dr_basis: torch.Tensor) -> torch.Tensor:

@@ -31,14 +31,20 @@ import torch
 
 
 def csr_tensor(m: sp.spmatrix, dtype: torch.dtype, device: torch.device | str) -> torch.Tensor:
-    """A scipy sparse matrix as a torch sparse CSR tensor (int64 indices, sorted)."""
+    """A scipy sparse matrix as a torch sparse CSR tensor (sorted indices).
+
+    Indices are int32 when the matrix is small enough (as they are on every face mesh), else
+    int64: int32 is the sparse BLAS's own index type, and the product with the solve's
+    right-hand sides took a fifth less time with it at batch 1 (the same numbers).
+    """
     m = sp.csr_matrix(m)
     m.sort_indices()
+    index = torch.int32 if max(m.nnz, *m.shape) < 2**31 - 1 else torch.int64
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # "CSR support is in beta"
         return torch.sparse_csr_tensor(
-            torch.as_tensor(m.indptr, dtype=torch.int64),
-            torch.as_tensor(m.indices, dtype=torch.int64),
+            torch.as_tensor(m.indptr, dtype=index),
+            torch.as_tensor(m.indices, dtype=index),
             torch.as_tensor(m.data, dtype=dtype),
             size=m.shape,
             check_invariants=False,
@@ -217,9 +223,7 @@ class _TransformSolveFn(torch.autograd.Function):
         for s, b in _chunks(B, solver):
             X = _SCRATCH.get("X", (V, 3, 3, b), T)  # [j, c, a, b]
             X.copy_(T[s : s + b].permute(1, 3, 2, 0))
-            rhs = torch.mm(N, X.view(3 * V, 3 * b), out=_SCRATCH.get("rhs", (V, 3 * b), T))
-            x = solver.solve(rhs, out=_SCRATCH.get("x", (V, 3 * b), T)).view(V, 3, b)
-            torch.sub(x.permute(2, 0, 1), x.mean(dim=0).t()[:, None], out=out[s : s + b])
+            _solve_chunk(X, N, solver, out[s : s + b])
         return out
 
     @staticmethod
@@ -239,6 +243,39 @@ class _TransformSolveFn(torch.autograd.Function):
             jacb.copy_(gX.view(V, 3, 3, b).permute(0, 2, 1, 3))
             grad[s : s + b].view(b, 9 * V).copy_(jacb.view(9 * V, b).t())
         return grad, None, None, None
+
+
+def _solve_chunk(X: torch.Tensor, N: torch.Tensor, solver: SPDSolver, out: torch.Tensor) -> None:
+    """Right-hand sides X (V, 3, 3, b) ``[j, c, a, b] = T[b, j, a, c]`` -> centred vertices written to out (b, V, 3)."""
+    V, b = X.shape[0], X.shape[3]
+    rhs = torch.mm(N, X.view(3 * V, 3 * b), out=_SCRATCH.get("rhs", (V, 3 * b), X))
+    x = solver.solve(rhs, out=_SCRATCH.get("x", (V, 3 * b), X)).view(V, 3, b)
+    torch.sub(x.permute(2, 0, 1), x.mean(dim=0).t()[:, None], out=out)
+
+
+def transform_solve_rows(Tt: torch.Tensor, N: torch.Tensor, solver: SPDSolver) -> torch.Tensor:
+    """:func:`transform_solve` without autograd, of transforms laid out one entry per row.
+
+    Args:
+        Tt: (3, 3, B, V) ``Tt[c, a, b, j] = T[b, j, a, c]``, float32 or float64: the layout in
+            which :meth:`cariface.geometry.deformation.DeformationModel.decode` computes them
+            (copying it into the solve's columns writes strided but reads in order: a fifth of
+            the cost of gathering the usual (B, V, 3, 3) layout).
+        N: (V, 3V) CSR right-hand-side matrix, as for :func:`transform_solve`.
+        solver: the prefactored system.
+    Returns:
+        (B, V, 3) centred vertices, dtype of Tt.
+    """
+    B, V = Tt.shape[2:]
+    if Tt.shape[:2] != (3, 3) or V != solver.n:
+        raise ValueError(f"Tt must have shape (3, 3, B, {solver.n}), got {tuple(Tt.shape)}")
+    out = torch.empty(B, V, 3, dtype=Tt.dtype, device=Tt.device)
+    with torch.no_grad(), torch.autocast(device_type=Tt.device.type, enabled=False):
+        for s, b in _chunks(B, solver):
+            X = _SCRATCH.get("X", (V, 3, 3, b), Tt)
+            X.permute(1, 2, 3, 0).copy_(Tt[:, :, s : s + b])
+            _solve_chunk(X, N, solver, out[s : s + b])
+    return out
 
 
 def _chunks(B: int, solver: SPDSolver):

@@ -179,6 +179,8 @@ class ShapeDecoder(nn.Module):
         # a traced or exported graph keeps static shapes; on a GPU the dense product is cheap and
         # nonzero() would wait for the device
         B = code.shape[0]
+        if torch.onnx.is_in_onnx_export():
+            return _graph_product(r, wt, bias)
         if B > SPARSE_MAX_BATCH or code.device.type != "cpu" or _tracing():
             return torch.addmm(bias, r, wt)
         face, unit = torch.nonzero(r, as_tuple=True)  # row-major: each face's active units in turn
@@ -189,6 +191,35 @@ class ShapeDecoder(nn.Module):
         offsets = torch.searchsorted(face, torch.arange(B, device=face.device))  # where each face's units start
         out = nn.functional.embedding_bag(unit, wt, offsets, mode="sum", per_sample_weights=r[face, unit])
         return out.add_(bias)  # a face with no active unit has an empty bag: zeros, then the bias
+
+
+def _graph_product(r: torch.Tensor, wt: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+    """``bias + r @ wt`` in an exported graph: (B, hidden) -> (B, 9V), with an ONNX ``If`` on the batch.
+
+    One face reads only its active rows (NonZero, Gather), about a fifth of the matrix. For
+    more, ONNX Runtime's product with the constant matrix (packed once) beats the gathered
+    rows, which it packs on every call: at batch 2, 3.7 against 8 ms; at 32, 15 against 47.
+    The branch is a scripted function (the tracing exporter turns its ``if`` into the ``If``),
+    scripted on first export rather than at import, where ``torch.jit.script`` warns.
+    """
+    scripted = _SCRIPTED.get("product")
+    if scripted is None:
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FutureWarning)  # "torch.jit.script is deprecated"
+            scripted = _SCRIPTED["product"] = torch.jit.script(_product_by_batch)
+    return scripted(r, wt, bias)
+
+
+_SCRIPTED: dict = {}
+
+
+def _product_by_batch(r: torch.Tensor, wt: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+    if r.shape[0] == 1:
+        used = torch.nonzero(r.abs().amax(0) > 0).reshape(-1)
+        return torch.addmm(bias, r.index_select(1, used), wt.index_select(0, used))
+    return torch.addmm(bias, r, wt)
 
 
 def _tracing() -> bool:

@@ -4,12 +4,12 @@ The full mesh needs the sparse solve (not an ONNX operator), but the landmarks
 need only a few hundred of its rows: the 68 landmark vertices, the contour
 candidates the silhouette rule chooses from, and the vertices of the triangles
 around them (for the normals the rule looks at). Those rows of the linear map
-T -> centred vertices are one constant dense matrix
-(:meth:`cariface.geometry.deformation.DeformationModel.vertex_rows`), so
+T -> centred vertices are a constant dense matrix times the sparse right-hand
+side (:meth:`cariface.geometry.deformation.DeformationModel.solve_rows`), so
 
-    image -> encoder -> DR -> T (Rodrigues, per vertex) -> W vec(T) -> sub-mesh -> contour rule -> project
+    image -> encoder -> DR -> T (Rodrigues, per vertex) -> C (N vec T) -> sub-mesh -> contour rule -> project
 
-is made of matrix products and element-wise operators only. The contour rule
+is made of gathers, a scatter-add, matrix products and element-wise operators only. The contour rule
 is the model's label-free one (``eval_contour``, as in the Predictor), run on
 the sub-mesh with re-numbered ids. With the model's landmark head its points
 replace the projected ones (``CariFaceModule.with_head``), and with ``eval_flip``
@@ -23,22 +23,9 @@ import torch
 from torch import nn
 
 from cariface.geometry.camera import project
+from cariface.geometry.deformation import transform_rows
 from cariface.geometry.normals import face_normals
 from cariface.model.silhouette import gather_landmarks, update_landmark_ids
-
-
-def _rodrigues(r: torch.Tensor) -> torch.Tensor:
-    """Axis-angle (..., 3) -> rotation (..., 3, 3) with element-wise operators only (a series near 0)."""
-    th2 = (r * r).sum(-1, keepdim=True)
-    th = th2.clamp_min(1e-12).sqrt()
-    small = th2 < 1e-6
-    a = torch.where(small, 1 - th2 / 6, torch.sin(th) / th)
-    b = torch.where(small, 0.5 - th2 / 24, (1 - torch.cos(th)) / th2.clamp_min(1e-12))
-    x, y, z = r.unbind(-1)
-    o = torch.zeros_like(x)
-    K = torch.stack([o, -z, y, z, o, -x, -y, x, o], -1).reshape(*r.shape[:-1], 3, 3)
-    eye = torch.eye(3, dtype=r.dtype, device=r.device)
-    return eye + a[..., None] * K + b[..., None] * (K @ K)
 
 
 class LandmarkGraph(nn.Module):
@@ -64,21 +51,34 @@ class LandmarkGraph(nn.Module):
         faces = model.faces.cpu().numpy()
         need = np.unique(np.concatenate([lm, cand.reshape(-1)]))
         around = faces[np.isin(faces, need).any(1)]  # triangles touching them: their normals
-        sub = np.unique(np.concatenate([need, around.reshape(-1)]))
+        # the vertices whose normals the rule reads first, then the rest of their triangles' corners
+        sub = np.concatenate([need, np.setdiff1d(around.reshape(-1), need)])
         new = np.full(model.template.num_vertices, -1, dtype=np.int64)
         new[sub] = np.arange(len(sub))
         self.num_rows = int(len(sub))
         self.silhouette = bool(model.eval_uses_silhouette)  # the model's label-free rule (eval_contour)
-        self.register_buffer("rows", torch.as_tensor(model.deformation.vertex_rows(sub), dtype=dtype).T.contiguous())
+        # sub-mesh = C b: C dense (U, V), a third of the bytes of the dense (U, 3V) rows of T -> sub-mesh;
+        # b's neighbour sums go through the adjacency padded to one count K per vertex (zero weights
+        # at vertex 0): K gathers of whole vertices (ONNX Runtime's Gather costs per index, and N's
+        # own entries are a few per (vertex, component))
+        q, d, A, free = model.deformation.rhs_parts()
+        cols, weights = _padded_rows(A)
+        self.register_buffer("solve_rows_t", torch.as_tensor(model.deformation.solve_rows(sub).T.copy(), dtype=dtype))
+        self.register_buffer("q_rows", torch.as_tensor(q.T.copy(), dtype=dtype))  # (3, V)
+        self.register_buffer("d_rows", torch.as_tensor(d.T.copy(), dtype=dtype))  # (3, V)
+        self.register_buffer("half_free", torch.as_tensor(0.5 * free, dtype=dtype))  # (V,)
+        self.register_buffer("adj_cols", torch.as_tensor(cols))  # (V, K)
+        self.register_buffer("adj_weights", torch.as_tensor(weights, dtype=dtype))  # (V, K)
         self.register_buffer("sub_landmarks", torch.as_tensor(new[lm]))
         self.register_buffer("sub_candidates", torch.as_tensor(new[cand]))
         self.register_buffer("sub_faces", torch.as_tensor(new[around]))
         self.register_buffer("sub_to_full", torch.as_tensor(sub, dtype=torch.int64))
-        # vertex normal = sum of incident face normals: a constant (U + 1, F) incidence matrix
-        # (index_add with repeated indices has no ONNX form)
-        inc = np.zeros((len(sub) + 1, len(around)), dtype=np.float32)
+        # vertex normal = sum of incident face normals, for the rule's vertices only (the first rows
+        # of the sub-mesh): a constant incidence matrix (index_add with repeated indices has no ONNX form)
+        inc = np.zeros((len(need), len(around)), dtype=np.float32)
         for k in range(3):
-            np.add.at(inc, (new[around[:, k]], np.arange(len(around))), 1.0)
+            rows = new[around[:, k]]
+            np.add.at(inc, (rows[rows < len(need)], np.nonzero(rows < len(need))[0]), 1.0)
         self.register_buffer("incidence", torch.as_tensor(inc))
         self.dtype_ = dtype
 
@@ -102,17 +102,27 @@ class LandmarkGraph(nn.Module):
         code, raw_pose = out[:, : self.shape_dim], out[:, self.shape_dim :]
         dr = self.decoder(code).float()
         pose = self.pose_head(raw_pose.float())
-        T = _rodrigues(dr[..., :3]) @ _sym(dr[..., 3:])  # (B, V, 3, 3)
-        B = T.shape[0]
-        # (B, V, a, c) -> (B, a, V*3) so that column 3 j + c holds T[j, a, c]
-        t = T.permute(0, 2, 1, 3).reshape(B, 3, -1).to(self.dtype_)
-        sub = (t @ self.rows).transpose(1, 2).float()  # (B, U, 3) centred sub-mesh
+        B, V = dr.shape[:2]
+        Tt = transform_rows(dr).to(self.dtype_)  # [c, a, b, j] = T[b, j, a, c]
+        q = self.q_rows[:, None, None, :]
+        # per vertex j its 12 numbers (T_j, T_j q_j), vertex-major for the gathers; their weighted
+        # neighbour sums, one padded slot of the adjacency at a time
+        ring = torch.cat([Tt.reshape(9, B, V), (Tt * q).sum(0)]).permute(2, 1, 0)  # (V, B, 12)
+        total = ring[self.adj_cols[:, 0]] * self.adj_weights[:, 0, None, None]
+        for k in range(1, self.adj_cols.shape[1]):
+            total = total + ring[self.adj_cols[:, k]] * self.adj_weights[:, k, None, None]
+        total = total.permute(2, 1, 0)  # (12, B, V)
+        # b_i = 1/2 f_i (T_i d_i + (sum_j c_ij T_j) q_i - sum_j c_ij T_j q_j), rows a (rhs_parts)
+        rhs = self.half_free * ((Tt * self.d_rows[:, None, None, :]).sum(0) + (total[:9].reshape(3, 3, B, V) * q).sum(0)
+                                - total[9:])  # (3, B, V)
+        sub = (rhs.reshape(3 * B, V) @ self.solve_rows_t).reshape(3, B, -1).permute(1, 2, 0).float()  # (B, U, 3)
         # the rule's face centre is the projected mesh mean, 0 for the centred mesh:
         # a last point of minus the sub-mesh's sum makes the sub-mesh's mean 0 too
         sub = torch.cat([sub, -sub.sum(1, keepdim=True)], 1)
         if self.silhouette:
             n = self.incidence @ face_normals(sub, self.sub_faces, unit=False)  # vertex_normals without a scatter
             n = n / n.norm(dim=-1, keepdim=True).clamp_min(torch.finfo(n.dtype).tiny)
+            n = torch.cat([n, n.new_zeros((B, sub.shape[1] - n.shape[1], 3))], 1)  # rows the rule does not read
             ids = update_landmark_ids(sub, pose, self.sub_landmarks, self.sub_candidates, None, "visibility",
                                       normals=n)
         else:
@@ -120,6 +130,15 @@ class LandmarkGraph(nn.Module):
         return self.with_head(project(gather_landmarks(sub, ids), pose), head_lm), pose, self.sub_to_full[ids]
 
 
-def _sym(s: torch.Tensor) -> torch.Tensor:
-    xx, xy, xz, yy, yz, zz = s.unbind(-1)
-    return torch.stack([xx, xy, xz, xy, yy, yz, xz, yz, zz], -1).reshape(*s.shape[:-1], 3, 3)
+def _padded_rows(N) -> tuple[np.ndarray, np.ndarray]:
+    """A scipy sparse (n, m) matrix -> its entries row by row, padded to the longest row: columns
+    (n, K) int64 and values (n, K) float64, with zeros at column 0 in the padding."""
+    N = N.tocsr()
+    counts = np.diff(N.indptr)
+    K = max(1, int(counts.max(initial=0)))
+    cols = np.zeros((N.shape[0], K), dtype=np.int64)
+    vals = np.zeros((N.shape[0], K), dtype=np.float64)
+    slot = np.arange(N.nnz) - np.repeat(N.indptr[:-1], counts)  # each entry's place within its row
+    rows = np.repeat(np.arange(N.shape[0]), counts)
+    cols[rows, slot], vals[rows, slot] = N.indices, N.data
+    return cols, vals

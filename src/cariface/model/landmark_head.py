@@ -68,7 +68,38 @@ class LandmarkHead(nn.Module):
 
     def forward(self, f8: torch.Tensor, f16: torch.Tensor, image_size: int) -> torch.Tensor:
         up = F.interpolate(self.lat16(f16), size=f8.shape[-2:], mode="bilinear", align_corners=False)
-        return soft_argmax(self.out(self.body(self.lat8(f8) + up)), image_size)
+        x = self.lat8(f8) + up
+        if self.training or torch.is_grad_enabled():
+            return soft_argmax(self.out(self.body(x)), image_size)
+        return soft_argmax(self.out(self._folded_body(x)), image_size)
+
+    def _folded_body(self, x: torch.Tensor) -> torch.Tensor:
+        """:attr:`body` in evaluation without autograd: each batch norm folded into its convolution's
+        weights and bias (a batch-norm pass fewer per block). Numbers agree with :attr:`body` to float
+        rounding. Channels-last blocks were faster alone but not after the encoder (measured).
+        """
+        x = x.relu()
+        for weight, bias in self._folded():
+            x = F.conv2d(x, weight, bias, padding=1).relu_()
+        return x
+
+    def _folded(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """Per block (conv weight scaled by its batch norm, bias), cached per weights and statistics."""
+        blocks = [(b[0], b[1]) for b in self.body[1:]]
+        tensors = [t for conv, bn in blocks for t in (conv.weight, bn.weight, bn.bias, bn.running_mean, bn.running_var)]
+        key = tuple((t.data_ptr(), t._version, t.device, t.dtype) for t in tensors)
+        cached = self.__dict__.get("_fold")  # a plain attribute: not in the state dict
+        if cached is None or cached[0] != key:
+            folded = []
+            with torch.no_grad():
+                for conv, bn in blocks:
+                    scale = bn.weight.double() / (bn.running_var.double() + bn.eps).sqrt()
+                    weight = (conv.weight.double() * scale[:, None, None, None]).to(conv.weight.dtype)
+                    bias = (bn.bias.double() - bn.running_mean.double() * scale).to(conv.weight.dtype)
+                    folded.append((weight, bias))
+            cached = (key, folded)
+            self.__dict__["_fold"] = cached
+        return cached[1]
 
 
 def head_loss(pred: torch.Tensor, target: torch.Tensor, image_size: int) -> torch.Tensor:

@@ -65,7 +65,7 @@ def _candidate_pixels(vertices: torch.Tensor, pose: torch.Tensor, candidates: to
                       rotation: torch.Tensor | None = None) -> torch.Tensor:
     B = vertices.shape[0]
     J, K = candidates.shape
-    pts = vertices[:, candidates.reshape(-1)]  # (B, J*K, 3)
+    pts = vertices.index_select(1, candidates.reshape(-1))  # (B, J*K, 3)
     return project(pts, pose, rotation).reshape(B, J, K, 2)
 
 
@@ -131,7 +131,8 @@ def _assign(landmark_ids: torch.Tensor, candidates: torch.Tensor, best: torch.Te
     return ids
 
 
-_YZX, _ZXY = [1, 2, 0], [2, 0, 1]  # component orders of a cross product
+# component orders of a cross product (index_select: a fifth of the cost of indexing with a list)
+_YZX, _ZXY = torch.tensor([1, 2, 0]), torch.tensor([2, 0, 1])
 
 
 class VisibilityRule:
@@ -161,6 +162,7 @@ class VisibilityRule:
         slot[need] = torch.arange(len(need))  # full id -> row of the needed normals; others -> a spare row
         self.need, self.around = need, around
         self.corner_slots = slot[around]  # (F_around, 3)
+        self._slots_by_corner = self.corner_slots.t().reshape(-1)  # all corners 0, then 1, then 2
         self.fixed, self.candidates = slot[lm[CONTOUR]], slot[cand]
         self.landmark_ids, self.full_candidates = lm, cand
         self._on: dict = {}
@@ -168,31 +170,36 @@ class VisibilityRule:
     def _tensors(self, device: torch.device) -> tuple:
         key = str(device)
         if key not in self._on:  # constants moved once per device, not per call
-            self._on[key] = tuple(t.to(device) for t in (self.around, self.corner_slots, self.fixed, self.candidates,
-                                                         self.landmark_ids, self.full_candidates))
+            self._on[key] = tuple(t.to(device) for t in (self.around.reshape(-1), self._slots_by_corner, self.fixed,
+                                                         self.candidates, self.landmark_ids, self.full_candidates))
         return self._on[key]
 
     @torch.no_grad()
     def __call__(self, vertices: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
         """vertices (B, V, 3) full meshes, pose (B, 6) -> (B, 68) int64 landmark vertex ids of the full mesh."""
-        around, slots, fixed, cand, lm, full_cand = self._tensors(vertices.device)
+        corner_ids, slots, fixed, cand, lm, full_cand = self._tensors(vertices.device)
         B = vertices.shape[0]
         R = pose_rotation(pose)
-        corners = vertices[:, around.reshape(-1)].view(B, -1, 3, 3)  # (B, F, corner, xyz)
-        edge = corners[:, :, 1:] - corners[:, :, :1]  # (b - a, c - a)
-        e1, e2 = edge[:, :, 0], edge[:, :, 1]
+        # (F, corner, B, xyz): the face axis first, so the normals gather by index_add_ along
+        # dimension 0 (along dimension 1 it took four times as long)
+        corners = vertices.index_select(1, corner_ids).view(B, -1, 3, 3).permute(1, 2, 0, 3)
+        edge = corners[:, 1:] - corners[:, :1]  # (b - a, c - a)
+        e1, e2 = edge[:, 0], edge[:, 1]
         # area-weighted triangle normals (b - a) x (c - a), as vertex_normals sums them; written out
         # because torch.cross took a tenth of the rule's time on these thousand rows
-        fn = e1[..., _YZX] * e2[..., _ZXY] - e1[..., _ZXY] * e2[..., _YZX]
-        n = vertices.new_zeros(B, len(self.need) + 1, 3)
+        yzx, zxy = _YZX.to(vertices.device), _ZXY.to(vertices.device)
+        fn = e1.index_select(-1, yzx) * e2.index_select(-1, zxy) - e1.index_select(-1, zxy) * e2.index_select(-1, yzx)
+        n = vertices.new_zeros(len(self.need) + 1, B, 3)
+        F = fn.shape[0]
         for k in range(3):  # corner by corner, in triangle order: vertex_normals' order of additions
-            n.index_add_(1, slots[:, k], fn)
-        n = n[:, :-1]
+            n.index_add_(0, slots[k * F : (k + 1) * F], fn)
+        n = n[:-1].transpose(0, 1)  # (B, needed, 3)
         n = n / n.norm(dim=-1, keepdim=True).clamp_min(torch.finfo(n.dtype).tiny)  # vertex_normals' guard
         nz = camera_depth(n, pose, R)  # (B, needed) camera z of the unit normals
         pix = _candidate_pixels(vertices, pose, full_cand, R)
         centre = project(vertices.mean(1, keepdim=True), pose, R)
-        best = _choose_visible(nz[:, cand.reshape(-1)].reshape(B, *cand.shape), nz[:, fixed], pix, centre)
+        best = _choose_visible(nz.index_select(1, cand.reshape(-1)).view(B, *cand.shape), nz.index_select(1, fixed),
+                               pix, centre)
         return _assign(lm, full_cand, best)
 
 
