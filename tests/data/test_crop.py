@@ -110,3 +110,36 @@ def test_crop_from_box_and_full_image():
         crop_from_box(img, [1, 2, 3])
     with pytest.raises(ValueError, match="side"):
         crop_from_box(img, [5, 5, 5, 5])
+
+
+def _whole_image_pyramid_crop(image, crop, out_size, border):
+    """The crop with every pyramid level of the whole image (how warp_crop worked before it cut a window)."""
+    import cv2
+
+    from cariface.data.crop import border_flag, crop_matrix
+
+    m, src, factor = crop_matrix(crop), image, 1.0
+    while float(crop[3]) * factor < 0.5 and min(src.shape[:2]) >= 4:
+        src, factor = cv2.pyrDown(src), factor * 2.0
+    m[:, :2] *= factor
+    return cv2.warpAffine(src, m, (out_size, out_size), flags=cv2.INTER_LINEAR, borderMode=border_flag(border),
+                          borderValue=(0, 0, 0))
+
+
+@pytest.mark.parametrize("border", ["replicate", "constant", "reflect"])
+def test_shrinking_crops_read_the_same_pixels_from_a_window_of_the_image(border):
+    """warp_crop takes only the window of the image the crop needs down the Gaussian pyramid: same output."""
+    import cv2
+
+    rng = np.random.default_rng(7)
+    for trial in range(40):
+        h, w = (int(v) for v in rng.integers(24, 700, 2))
+        img = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+        if trial % 2:
+            img = cv2.GaussianBlur(img, (0, 0), 2)
+        side = float(rng.uniform(8, 1.5 * max(h, w)))
+        x0, y0 = float(rng.uniform(-0.5 * side, w - 0.5 * side)), float(rng.uniform(-0.5 * side, h - 0.5 * side))
+        S = int(rng.choice([32, 64]))
+        crop = np.array([x0, y0, side, S / side])
+        np.testing.assert_array_equal(warp_crop(img, crop, S, border), _whole_image_pyramid_crop(img, crop, S, border),
+                                      err_msg=f"{(h, w)} {crop}")

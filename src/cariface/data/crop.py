@@ -182,11 +182,21 @@ def warp_crop(
     s = float(crop[3])
     # Bilinear sampling aliases when shrinking by more than 2; halve first with
     # Gaussian pyramid steps (pyrDown keeps pixel centres: new i sits on old 2i).
-    factor = 1.0
+    levels, size = 0, image.shape[:2]
+    while s * 2.0**levels < 0.5 and min(size) >= 4:
+        size = ((size[0] + 1) // 2, (size[1] + 1) // 2)
+        levels += 1
+    factor = 2.0**levels
     src = image
-    while s * factor < 0.5 and min(src.shape[:2]) >= 4:
+    # only the part of the image the crop reads goes down the pyramid: the same pixels there, for the
+    # borders that read nothing but the image's edge rows (a mirrored one reads far inside, and its
+    # warp differed by one grey level on a few pixels even for crops inside the image)
+    if levels and flag in (cv2.BORDER_REPLICATE, cv2.BORDER_CONSTANT):
+        (r0, r1), (c0, c1) = _pyramid_window(crop, image.shape[:2], levels)
+        src = image[r0:r1, c0:c1]
+        m[:, 2] += m[:, :2] @ np.array([c0, r0], dtype=np.float64)
+    for _ in range(levels):
         src = cv2.pyrDown(src)
-        factor *= 2.0
     m[:, :2] *= factor
     out = cv2.warpAffine(
         src, m, (out_size, out_size), flags=cv2.INTER_LINEAR, borderMode=flag, borderValue=(fill, fill, fill)
@@ -194,6 +204,29 @@ def warp_crop(
     if out.ndim == 2:
         out = out[..., None]
     return out
+
+
+def _pyramid_window(crop: np.ndarray, shape: tuple[int, int], levels: int) -> tuple[tuple[int, int], tuple[int, int]]:
+    """Rows and columns ``(start, stop)`` of the image whose ``levels`` pyrDown steps give the crop's pixels.
+
+    A level's pixel i reads the level above at 2i-2 .. 2i+2, so after L levels a pixel reaches
+    2^(L+1) - 2 source pixels each way; the bilinear warp reads one level pixel beyond its
+    sample. The window is the crop square widened by that reach (and a level pixel more), starting
+    on a multiple of 2^L so that its pyramid's pixels sit on the whole image's, and clipped to
+    the image, whose own edges then have the same border pixels as before. Inside the crop the
+    result equals the whole image's pyramid.
+    """
+    x0, y0, side = (float(c) for c in np.asarray(crop).reshape(4)[:3])
+    step = 2**levels
+    reach = 2 * step + 2 * step  # the pyramid's reach plus two level pixels for the bilinear read
+    out = []
+    for lo, length in ((y0, shape[0]), (x0, shape[1])):
+        start = max(0, int(np.floor(lo - reach)) // step * step)
+        stop = min(length, int(np.ceil(lo + side + reach)))
+        if stop - start < 4 * step:  # a sliver: the whole image keeps the level sizes' own rule
+            start, stop = 0, length
+        out.append((start, stop))
+    return out[0], out[1]
 
 
 def crop_from_box(
