@@ -161,6 +161,7 @@ class DeformationModel(torch.nn.Module):
         # side, so the system stays V x V and no row gather/scatter is needed.
         free = np.ones(self.num_vertices)
         free[self._pins] = 0.0
+        self._d, self._free = d, free  # for rhs_parts
         F = sp.diags(free)
         self._system = (F @ laplacian @ F + sp.diags(1.0 - free)).tocsc()
         # b = 1/2 (T_i d_i + sum_j c_ij T_j e_ij) as one sparse (V, 3V) matrix on T.
@@ -402,14 +403,8 @@ class DeformationModel(torch.nn.Module):
             q (V, 3) template vertices; d (V, 3) with ``d_i = sum_j c_ij (q_i - q_j)``;
             A (V, V) scipy CSR of the cotangent weights c_ij; f (V,) 0 at pinned vertices, else 1.
         """
-        q = self._verts
-        e = q[self.edges.src] - q[self.edges.dst]
-        d = np.zeros((self.num_vertices, 3))
-        np.add.at(d, self.edges.src, self.edges.weight[:, None] * e)
         A = sp.coo_matrix((self.edges.weight, (self.edges.src, self.edges.dst)), shape=(self.num_vertices,) * 2).tocsr()
-        free = np.ones(self.num_vertices)
-        free[self._pins] = 0.0
-        return q.copy(), d, A, free
+        return self._verts.copy(), self._d.copy(), A, self._free.copy()
 
     def vertex_rows(self, ids) -> np.ndarray:
         """:meth:`vertex_operator` flattened for a dense product: (k,) ids -> W (k, 3V) float64 numpy,

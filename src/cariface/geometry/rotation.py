@@ -13,8 +13,9 @@ def exp_so3(r: torch.Tensor) -> torch.Tensor:
     """Axis-angle (..., 3) radians -> rotation matrices (..., 3, 3); any angle, finite gradients at 0.
 
     With gradients wanted this is roma's; without (inference, the silhouette rule) the
-    closed form of :func:`rodrigues_rows`, which agrees with it to float rounding and
-    costs a fraction of its small-tensor overhead (about 40 vs 200 microseconds for one pose).
+    closed form of :func:`rodrigues_rows`, which agrees with it to float rounding in half
+    the time for one pose (110 against 220 microseconds on the AMD VM of docs/benchmarks.md)
+    and a third of it for the 5,799 rotations of a face.
     """
     if torch.is_grad_enabled() and r.requires_grad:
         return roma.rotvec_to_rotmat(r)

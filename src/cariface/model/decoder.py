@@ -176,11 +176,11 @@ class ShapeDecoder(nn.Module):
         """
         wt, bias = self._folded()
         r = self.body[:-1](code).to(wt.dtype)  # the ReLU's output (the code itself with one hidden layer)
-        # a traced or exported graph keeps static shapes; on a GPU the dense product is cheap and
-        # nonzero() would wait for the device
-        B = code.shape[0]
         if torch.onnx.is_in_onnx_export():
             return _graph_product(r, wt, bias)
+        # a traced or compiled graph keeps static shapes; on a GPU the dense product is cheap and
+        # nonzero() would wait for the device
+        B = code.shape[0]
         if B > SPARSE_MAX_BATCH or code.device.type != "cpu" or _tracing():
             return torch.addmm(bias, r, wt)
         face, unit = torch.nonzero(r, as_tuple=True)  # row-major: each face's active units in turn
@@ -223,5 +223,5 @@ def _product_by_batch(r: torch.Tensor, wt: torch.Tensor, bias: torch.Tensor) -> 
 
 
 def _tracing() -> bool:
-    """Whether the forward is being traced, exported to ONNX or compiled (no data-dependent shapes there)."""
-    return bool(torch.jit.is_tracing() or torch.onnx.is_in_onnx_export() or torch.compiler.is_compiling())
+    """Whether the forward is being traced or compiled (no data-dependent shapes there; ONNX export has its own branch)."""
+    return bool(torch.jit.is_tracing() or torch.compiler.is_compiling())

@@ -9,7 +9,7 @@ side (:meth:`cariface.geometry.deformation.DeformationModel.solve_rows`), so
 
     image -> encoder -> DR -> T (Rodrigues, per vertex) -> C (N vec T) -> sub-mesh -> contour rule -> project
 
-is made of gathers, a scatter-add, matrix products and element-wise operators only. The contour rule
+is made of gathers, matrix products and element-wise operators only. The contour rule
 is the model's label-free one (``eval_contour``, as in the Predictor), run on
 the sub-mesh with re-numbered ids. With the model's landmark head its points
 replace the projected ones (``CariFaceModule.with_head``), and with ``eval_flip``

@@ -161,8 +161,7 @@ class VisibilityRule:
         slot = torch.full((int(f.max().clamp_min(need.max())) + 1,), len(need), dtype=torch.long)
         slot[need] = torch.arange(len(need))  # full id -> row of the needed normals; others -> a spare row
         self.need, self.around = need, around
-        self.corner_slots = slot[around]  # (F_around, 3)
-        self._slots_by_corner = self.corner_slots.t().reshape(-1)  # all corners 0, then 1, then 2
+        self._slots_by_corner = slot[around].t().reshape(-1)  # needed-normal rows: all corners 0, then 1, then 2
         self.fixed, self.candidates = slot[lm[CONTOUR]], slot[cand]
         self.landmark_ids, self.full_candidates = lm, cand
         self._on: dict = {}
@@ -171,13 +170,14 @@ class VisibilityRule:
         key = str(device)
         if key not in self._on:  # constants moved once per device, not per call
             self._on[key] = tuple(t.to(device) for t in (self.around.reshape(-1), self._slots_by_corner, self.fixed,
-                                                         self.candidates, self.landmark_ids, self.full_candidates))
+                                                         self.candidates, self.landmark_ids, self.full_candidates,
+                                                         _YZX, _ZXY))
         return self._on[key]
 
     @torch.no_grad()
     def __call__(self, vertices: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
         """vertices (B, V, 3) full meshes, pose (B, 6) -> (B, 68) int64 landmark vertex ids of the full mesh."""
-        corner_ids, slots, fixed, cand, lm, full_cand = self._tensors(vertices.device)
+        corner_ids, slots, fixed, cand, lm, full_cand, yzx, zxy = self._tensors(vertices.device)
         B = vertices.shape[0]
         R = pose_rotation(pose)
         # (F, corner, B, xyz): the face axis first, so the normals gather by index_add_ along
@@ -187,7 +187,6 @@ class VisibilityRule:
         e1, e2 = edge[:, 0], edge[:, 1]
         # area-weighted triangle normals (b - a) x (c - a), as vertex_normals sums them; written out
         # because torch.cross took a tenth of the rule's time on these thousand rows
-        yzx, zxy = _YZX.to(vertices.device), _ZXY.to(vertices.device)
         fn = e1.index_select(-1, yzx) * e2.index_select(-1, zxy) - e1.index_select(-1, zxy) * e2.index_select(-1, yzx)
         n = vertices.new_zeros(len(self.need) + 1, B, 3)
         F = fn.shape[0]
