@@ -221,7 +221,7 @@ def _pyramid_window(crop: np.ndarray, shape: tuple[int, int], levels: int) -> tu
 
     A level's pixel i reads the level above at 2i-2 .. 2i+2, so after L levels a pixel reaches
     2^(L+1) - 2 source pixels each way; the bilinear warp reads one level pixel beyond its
-    sample. The window is the crop square widened by that reach (and a level pixel more), starting
+    sample. The window is the crop square widened by that reach and two level pixels, starting
     on a multiple of 2^L so that its pyramid's pixels sit on the whole image's, and clipped to
     the image, whose own edges then have the same border pixels as before. Inside the crop the
     result equals the whole image's pyramid.

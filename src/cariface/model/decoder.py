@@ -22,6 +22,7 @@ index ``9 * v + c``, matching ``dr.reshape(B, -1)``.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 
 import numpy as np
@@ -202,17 +203,16 @@ def _graph_product(r: torch.Tensor, wt: torch.Tensor, bias: torch.Tensor) -> tor
     The branch is a scripted function (the tracing exporter turns its ``if`` into the ``If``),
     scripted on first export rather than at import, where ``torch.jit.script`` warns.
     """
-    scripted = _SCRIPTED.get("product")
-    if scripted is None:
-        import warnings
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", FutureWarning)  # "torch.jit.script is deprecated"
-            scripted = _SCRIPTED["product"] = torch.jit.script(_product_by_batch)
-    return scripted(r, wt, bias)
+    return _scripted_product()(r, wt, bias)
 
 
-_SCRIPTED: dict = {}
+@functools.cache
+def _scripted_product():
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)  # "torch.jit.script is deprecated"
+        return torch.jit.script(_product_by_batch)
 
 
 def _product_by_batch(r: torch.Tensor, wt: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
