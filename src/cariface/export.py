@@ -52,10 +52,6 @@ def export_onnx(ckpt_path: str | Path, out: str | Path, opset: int = 17, dtype: 
     graph = LandmarkGraph(load_module(ckpt_path), ROW_DTYPES[dtype]).eval()
     x = torch.zeros(2, 3, spec.image_size, spec.image_size)
     with atomic_path(out) as tmp, torch.no_grad():
-        # one eager pass first fills the decoder's fold cache (ShapeDecoder._folded), so the trace
-        # takes the folded matrix as a float32 constant instead of recording the float64 fold
-        # (whose 52k x 500 double input made the file twice as large)
-        graph(x)
         torch.onnx.export(graph, (x,), str(tmp), input_names=["image"], output_names=["landmarks", "pose", "ids"],
                           dynamic_axes={"image": {0: "batch"}, "landmarks": {0: "batch"}, "pose": {0: "batch"},
                                         "ids": {0: "batch"}}, opset_version=int(opset), dynamo=False)

@@ -71,7 +71,9 @@ class Prediction:
     faces: (F, 3) int64 template triangles.
     landmark_ids: (68,) int64 mesh vertices behind the landmarks (contour ones chosen by the silhouette rule).
     vertices_image: (V, 3) float64 the posed mesh in original-image pixels (:func:`posed_in_image`);
-        ``vertices_image[landmark_ids, :2] == landmarks``.
+        ``vertices_image[landmark_ids, :2] == landmarks`` for the paper's network without test-time
+        flip; with a landmark head (its points replace projected ones) or the flip (the mean with
+        the mirror's points) the landmarks are not projections of this mesh.
     box: (4,) float64 face box ``[x_min, y_min, x_max, y_max]`` the first crop came from, or None (whole image).
     box_source: "detector:NAME", "box" (given), "landmarks" (given), "whole_image" (no face found or no detector).
     image_shape: (H, W) of the original image.

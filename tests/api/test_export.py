@@ -56,10 +56,32 @@ def test_onnx_landmarks_match_torch(tiny_ckpt, tmp_path, head, arch):
     one = ort(x[:1])  # one face: the graph's other branch of the decoder (its active rows only)
     np.testing.assert_array_equal(one["ids"], torch_out["ids"][:1].numpy())
     assert np.abs(one["landmarks"] - torch_out["landmarks"][:1].numpy()).max() < 1e-3
+    # the decoder's folded matrix is stored once, though both branches of its batch If read it
+    rows = pred.model.decoder._folded()[0].shape
+    assert _tensor_shapes(path).count(list(rows)) == 1
     with pytest.raises(ValueError, match="crops"):
         ort(np.zeros((1, 3, 8, 8), np.float32))
     with pytest.raises(ValueError, match="dtype"):
         export_onnx(tiny_ckpt, tmp_path / "bad.onnx", dtype="float16")
+
+
+def _tensor_shapes(path) -> list[list[int]]:
+    """Shapes of every stored tensor of an ONNX file: initializers and Constant nodes, subgraphs included."""
+    import onnx
+
+    shapes = []
+
+    def walk(graph):
+        shapes.extend(list(t.dims) for t in graph.initializer)
+        for node in graph.node:
+            for a in node.attribute:
+                if a.type == onnx.AttributeProto.TENSOR:
+                    shapes.append(list(a.t.dims))
+                elif a.type == onnx.AttributeProto.GRAPH:
+                    walk(a.g)
+
+    walk(onnx.load(str(path)).graph)
+    return shapes
 
 
 def _rgb(im):

@@ -119,10 +119,15 @@ def test_inference_fold_equals_the_two_layers():
         torch.testing.assert_close(dec(code[:1]), _dense(dec, code[:1]), atol=1e-5, rtol=1e-5)
 
 
-def test_inference_fold_reads_each_faces_rows_at_small_batches():
-    """Two and three faces (the flip pair, one with no active unit): the per-face sparse sums equal the layers."""
+@pytest.mark.parametrize("row_block", [None, 7])
+def test_inference_fold_reads_each_faces_rows_at_small_batches(row_block):
+    """Two and three faces (the flip pair, one with no active unit): the per-face sparse sums equal the layers.
+
+    ``row_block`` 7: the 360 columns in 52 blocks, the last one padded (the default, 512: a single block)."""
     torch.manual_seed(1)
     dec = ShapeDecoder(40, in_dim=12, hidden=(60, 20))
+    if row_block is not None:
+        dec.row_block = row_block
     with torch.no_grad():
         w = dec.body[0].weight.abs_()  # positive weights: a negative code turns every unit off
         # units 0-9 on for both faces below, 10-19 for the first only, the rest off

@@ -32,6 +32,9 @@ from torch import nn
 # Batches up to this size read only their active rows of the folded matrix on the CPU (see
 # ShapeDecoder._forward_folded); wider ones would read most rows anyway and suit one dense product.
 SPARSE_MAX_BATCH = 4
+# Columns per block when a few faces share their active rows: one block of every active row
+# (about 120 rows x 2 KB for a trained decoder) stays in a 512 KB L2 cache while each face sums it.
+ROW_BLOCK = 512
 
 
 class ShapeDecoder(nn.Module):
@@ -143,42 +146,66 @@ class ShapeDecoder(nn.Module):
 
     # ------------------------------------------------------------ inference
     def _folded(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """The last two layers as one: ((hidden[-2], 9V) weight, transposed and contiguous; (9V,) bias).
+        """The last two layers as one: ((hidden[-2], 9V) weight, transposed; (9V,) bias).
 
         Nothing lies between the layer feeding the PCA coefficients and the PCA layer,
         so ``last(mid(r)) = r @ (W_last W_mid)^T + (W_last b_mid + b_last)``: one matrix of
         300 rows instead of 500 (computed in float64, then cast to the weights' dtype).
+        The weight is a view of :meth:`_padded_fold`'s storage (rows padded to whole blocks).
+        """
+        padded, bias, _ = self._padded_fold()
+        return padded[:, : bias.numel()], bias
+
+    def _padded_fold(self) -> tuple[torch.Tensor, torch.Tensor, int]:
+        """(hidden[-2], nb * w) folded weight, zero-padded to ``nb`` blocks of ``w = row_block`` columns; bias; w.
+
         Cached per weights: the key holds each parameter's storage and in-place version
-        counter, which optimiser steps and ``load_state_dict`` bump.
+        counter, which optimiser steps and ``load_state_dict`` bump, and the block width.
         """
         mid = self.body[-1]
         params = (mid.weight, mid.bias, self.last.weight, self.last.bias)
-        key = tuple((t.data_ptr(), t._version, t.device, t.dtype) for t in params)
+        w = int(getattr(self, "row_block", ROW_BLOCK))  # an instance attribute may override it (tests)
+        key = (tuple((t.data_ptr(), t._version, t.device, t.dtype) for t in params), w)
         cached = self.__dict__.get("_fold")  # a plain attribute: not in the state dict
         if cached is None or cached[0] != key:
             with torch.no_grad():
                 wl = self.last.weight.double()
-                wt = (wl @ mid.weight.double()).T.contiguous().to(self.last.weight.dtype)
+                n = wl.shape[0]
+                padded = wl.new_zeros(mid.weight.shape[1], -(-n // w) * w, dtype=self.last.weight.dtype)
+                padded[:, :n] = (wl @ mid.weight.double()).T
                 bias = (wl @ mid.bias.double() + self.last.bias.double()).to(self.last.bias.dtype)
-            cached = (key, wt, bias)
+            cached = (key, padded, bias)
             self.__dict__["_fold"] = cached
-        return cached[1], cached[2]
+        return cached[1], cached[2], w
+
+    def graph_forward(self, code: torch.Tensor, rows: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+        """The exported decoder: code (B, in_dim) -> DR (B, V, 9) through the batch ``If`` of :func:`_graph_product`.
+
+        Args:
+            rows, bias: :meth:`_folded`'s (hidden[-2], 9V) weight and (9V,) bias, held by the
+                exported module as buffers: a buffer is stored once in the ONNX file and both
+                branches read it, where a traced constant is stored again in each branch.
+        """
+        r = self.body[:-1](code).to(rows.dtype)
+        return _graph_product(r, rows, bias).reshape(code.shape[0], self.num_vertices, 9)
 
     def _forward_folded(self, code: torch.Tensor) -> torch.Tensor:
         """(B, in_dim) -> (B, 9V) without autograd: the folded layers, reading only the active rows at small B.
 
         After the ReLU most of the 300 values are zero (about 80 % on real caricatures
-        for the transfer checkpoint), and a zero contributes nothing: for one face the
-        product is a weighted sum of the active rows of the folded matrix
-        (``embedding_bag``), which reads a fifth of the ~60 MB it would otherwise. A few
-        faces (a crop and its mirror: the test-time flip) each read their own active rows,
-        as long as that is fewer rows than the matrix has. Wider batches: one dense product
-        (and on GPUs).
+        for the transfer checkpoint, 60 % for the demo one), and a zero contributes nothing:
+        for one face the product is a weighted sum of the active rows of the folded matrix
+        (``embedding_bag``), which reads a fifth to two fifths of the ~60 MB it would
+        otherwise. A few faces (a crop and its mirror: the test-time flip) share most of
+        their active units (about 90 % for the flip pair), so they go block by block of
+        columns: each face sums the same block of its rows while it is still in cache, and
+        each shared row comes from memory once (:meth:`_blocked_product`). Wider batches and
+        GPUs: one dense product.
         """
         wt, bias = self._folded()
         r = self.body[:-1](code).to(wt.dtype)  # the ReLU's output (the code itself with one hidden layer)
         if torch.onnx.is_in_onnx_export():
-            return _graph_product(r, wt, bias)
+            return _graph_product(r, wt.contiguous(), bias)  # the padding left out of the graph's constant
         # a traced or compiled graph keeps static shapes; on a GPU the dense product is cheap and
         # nonzero() would wait for the device
         B = code.shape[0]
@@ -187,11 +214,32 @@ class ShapeDecoder(nn.Module):
         face, unit = torch.nonzero(r, as_tuple=True)  # row-major: each face's active units in turn
         if unit.numel() == 0:
             return bias.expand(B, -1).clone()
-        if B > 1 and unit.numel() >= wt.shape[0]:  # reading every row once is then cheaper
+        if B > 1 and bool((r != 0).any(0).all()):  # every row is read anyway: BLAS does it best
             return torch.addmm(bias, r, wt)
-        offsets = torch.searchsorted(face, torch.arange(B, device=face.device))  # where each face's units start
-        out = nn.functional.embedding_bag(unit, wt, offsets, mode="sum", per_sample_weights=r[face, unit])
-        return out.add_(bias)  # a face with no active unit has an empty bag: zeros, then the bias
+        return self._blocked_product(r, face, unit).add_(bias)
+
+    def _blocked_product(self, r: torch.Tensor, face: torch.Tensor, unit: torch.Tensor) -> torch.Tensor:
+        """``r @ wt`` (B, 9V) from the nonzeros of r (B, hidden) at (face, unit), row-major.
+
+        The padded fold seen as a table of ``hidden * nb`` rows of ``w`` columns (row
+        ``u * nb + j``: block j of unit u's row). One bag per (block, face), blocks
+        outermost, so the faces read one block of their active rows in turn. One face needs
+        no blocks (nothing is read twice): a single bag over whole rows.
+        """
+        padded, _, w = self._padded_fold()
+        B, n = r.shape[0], self.num_vertices * 9
+        weights = r[face, unit]
+        sizes = torch.bincount(face, minlength=B)
+        if B == 1:
+            bags, table, nb = unit, padded, 1
+        else:
+            nb = padded.shape[1] // w
+            table = padded.view(-1, w)
+            bags = (unit[None, :] * nb + torch.arange(nb, device=unit.device)[:, None]).reshape(-1)
+            weights, sizes = weights.repeat(nb), sizes.repeat(nb)
+        offsets = torch.cumsum(sizes, 0) - sizes  # where each bag starts; a face with no active unit: empty bags
+        out = nn.functional.embedding_bag(bags, table, offsets, mode="sum", per_sample_weights=weights)
+        return out.view(nb, B, -1).transpose(0, 1).reshape(B, -1)[:, :n]
 
 
 def _graph_product(r: torch.Tensor, wt: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:

@@ -32,7 +32,8 @@ class LandmarkGraph(nn.Module):
     """image (B, 3, S, S) -> landmarks (B, 68, 2) crop px, pose (B, 6), landmark vertex ids (B, 68).
 
     Args:
-        model: a CariFaceModule (its encoder, decoder and pose head are shared, not copied).
+        model: a CariFaceModule (its encoder, decoder and pose head are shared, not copied; the
+            decoder's folded last layers are copied at construction, for a graph of the weights as they are).
         dtype: dtype of the constant rows and the product (float64 keeps the sub-mesh
             within about 1e-6 of the sparse solve).
     """
@@ -63,6 +64,9 @@ class LandmarkGraph(nn.Module):
         # own entries are a few per (vertex, component))
         q, d, A, free = model.deformation.rhs_parts()
         cols, weights = _padded_rows(A)
+        rows, bias = model.decoder._folded()
+        self.register_buffer("decoder_rows", rows.detach().contiguous())  # (hidden, 9V): stored once (graph_forward)
+        self.register_buffer("decoder_bias", bias.detach().clone())
         self.register_buffer("solve_rows_t", torch.as_tensor(model.deformation.solve_rows(sub).T.copy(), dtype=dtype))
         self.register_buffer("q_rows", torch.as_tensor(q.T.copy(), dtype=dtype))  # (3, V)
         self.register_buffer("d_rows", torch.as_tensor(d.T.copy(), dtype=dtype))  # (3, V)
@@ -100,7 +104,7 @@ class LandmarkGraph(nn.Module):
     def _landmarks(self, out: torch.Tensor, head_lm: torch.Tensor | None):
         """Encoder code (B, shape_dim + 6) [and head landmarks] -> (landmarks, pose, ids) of forward."""
         code, raw_pose = out[:, : self.shape_dim], out[:, self.shape_dim :]
-        dr = self.decoder(code).float()
+        dr = self.decoder.graph_forward(code, self.decoder_rows, self.decoder_bias).float()
         pose = self.pose_head(raw_pose.float())
         B, V = dr.shape[:2]
         Tt = transform_rows(dr).to(self.dtype_)  # [c, a, b, j] = T[b, j, a, c]
