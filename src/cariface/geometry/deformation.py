@@ -83,9 +83,12 @@ def transform_rows(dr: torch.Tensor) -> torch.Tensor:
         comp = dr.new_empty(DR_DIM, B * V)
         comp.t().copy_(dr.reshape(B * V, DR_DIM))  # a strided write reads dr in order: faster than .t().contiguous()
     R = rodrigues_rows(comp[0], comp[1], comp[2])
-    Rt = torch.stack([R[k] for k in _RT_ORDER]).view(1, 3, 3, -1)  # [-, b, a, n]
+    Rt = torch.stack([R[k] for k in _RT_ORDER]).view(3, 3, -1)  # [b, a, n]
     S = comp.index_select(0, _S_SLOTS.to(comp.device)).view(3, 3, 1, -1)  # [c, b, -, n]
-    return (S * Rt).sum(1).view(3, 3, B, V)  # sum over b of S[c, b] R[a, b]
+    # sum over b of S[c, b] R[a, b], term by term: a sum over the middle axis of the (3, 3, 3, n)
+    # products took a third of this function's time
+    out = torch.addcmul(torch.addcmul(S[:, 0] * Rt[0], S[:, 1], Rt[1]), S[:, 2], Rt[2])
+    return out.view(3, 3, B, V)
 
 
 def matrix_to_sym(S: torch.Tensor) -> torch.Tensor:
