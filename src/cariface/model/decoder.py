@@ -199,10 +199,11 @@ class ShapeDecoder(nn.Module):
         otherwise. A few faces (a crop and its mirror: the test-time flip) share most of
         their active units (about 90 % for the flip pair), so they go block by block of
         columns: each face sums the same block of its rows while it is still in cache, and
-        each shared row comes from memory once (:meth:`_blocked_product`). Wider batches and
+        each shared row comes from memory once (:func:`_blocked_product`). Wider batches and
         GPUs: one dense product.
         """
-        wt, bias = self._folded()
+        padded, bias, w = self._padded_fold()
+        wt = padded[:, : bias.numel()]
         r = self.body[:-1](code).to(wt.dtype)  # the ReLU's output (the code itself with one hidden layer)
         if torch.onnx.is_in_onnx_export():
             return _graph_product(r, wt.contiguous(), bias)  # the padding left out of the graph's constant
@@ -216,30 +217,31 @@ class ShapeDecoder(nn.Module):
             return bias.expand(B, -1).clone()
         if B > 1 and bool((r != 0).any(0).all()):  # every row is read anyway: BLAS does it best
             return torch.addmm(bias, r, wt)
-        return self._blocked_product(r, face, unit).add_(bias)
+        return _blocked_product(r, face, unit, padded, w)[:, : bias.numel()].add_(bias)
 
-    def _blocked_product(self, r: torch.Tensor, face: torch.Tensor, unit: torch.Tensor) -> torch.Tensor:
-        """``r @ wt`` (B, 9V) from the nonzeros of r (B, hidden) at (face, unit), row-major.
 
-        The padded fold seen as a table of ``hidden * nb`` rows of ``w`` columns (row
-        ``u * nb + j``: block j of unit u's row). One bag per (block, face), blocks
-        outermost, so the faces read one block of their active rows in turn. One face needs
-        no blocks (nothing is read twice): a single bag over whole rows.
-        """
-        padded, _, w = self._padded_fold()
-        B, n = r.shape[0], self.num_vertices * 9
-        weights = r[face, unit]
-        sizes = torch.bincount(face, minlength=B)
-        if B == 1:
-            bags, table, nb = unit, padded, 1
-        else:
-            nb = padded.shape[1] // w
-            table = padded.view(-1, w)
-            bags = (unit[None, :] * nb + torch.arange(nb, device=unit.device)[:, None]).reshape(-1)
-            weights, sizes = weights.repeat(nb), sizes.repeat(nb)
-        offsets = torch.cumsum(sizes, 0) - sizes  # where each bag starts; a face with no active unit: empty bags
-        out = nn.functional.embedding_bag(bags, table, offsets, mode="sum", per_sample_weights=weights)
-        return out.view(nb, B, -1).transpose(0, 1).reshape(B, -1)[:, :n]
+def _blocked_product(r: torch.Tensor, face: torch.Tensor, unit: torch.Tensor, padded: torch.Tensor,
+                     w: int) -> torch.Tensor:
+    """``r @ padded`` (B, nb * w) from the nonzeros of r (B, hidden) at (face, unit), row-major.
+
+    The padded fold (hidden, nb * w) seen as a table of ``hidden * nb`` rows of ``w`` columns
+    (row ``u * nb + j``: block j of unit u's row). One bag per (block, face), blocks
+    outermost, so the faces read one block of their active rows in turn. One face needs no
+    blocks (nothing is read twice): a single bag over whole rows.
+    """
+    B = r.shape[0]
+    weights = r[face, unit]
+    sizes = torch.bincount(face, minlength=B)
+    if B == 1:
+        bags, table, nb = unit, padded, 1
+    else:
+        nb = padded.shape[1] // w
+        table = padded.view(-1, w)
+        bags = (unit[None, :] * nb + torch.arange(nb, device=unit.device)[:, None]).reshape(-1)
+        weights, sizes = weights.repeat(nb), sizes.repeat(nb)
+    offsets = torch.cumsum(sizes, 0) - sizes  # where each bag starts; a face with no active unit: empty bags
+    out = nn.functional.embedding_bag(bags, table, offsets, mode="sum", per_sample_weights=weights)
+    return out.view(nb, B, -1).transpose(0, 1).reshape(B, -1)
 
 
 def _graph_product(r: torch.Tensor, wt: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
