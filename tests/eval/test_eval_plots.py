@@ -91,3 +91,18 @@ def test_to_uint8_images_undoes_imagenet_normalisation():
     np.testing.assert_array_equal(out[0, 0, 0], np.round(rgb * 255).astype(np.uint8))
     with pytest.raises(ValueError, match=r"\(N, 3, H, W\)"):
         to_uint8_images(np.zeros((4, 5)))
+
+
+def test_unique_edges_match_numpys_unique_pairs():
+    """Each edge of the triangles once, (low, high), in the order of np.unique over the sorted pairs."""
+    from cariface.eval.plots import _unique_edges
+
+    rng = np.random.default_rng(0)
+    faces = rng.integers(0, 3000, size=(2000, 3))
+    faces[:50] = faces[50:100][:, ::-1]  # shared edges, the other way round
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    want = np.unique(np.sort(e, axis=1), axis=0)
+    got = _unique_edges(faces)
+    assert len(got) < len(e)  # the repeated edges were merged
+    np.testing.assert_array_equal(got, want)
+    assert _unique_edges(np.zeros((0, 3), np.int64)).shape == (0, 2)

@@ -51,6 +51,18 @@ def test_obj_roundtrip_is_bit_exact(tmp_path):
     assert not list(tmp_path.glob("*.tmp"))  # the temp file was renamed away
 
 
+def test_write_obj_keeps_each_meshs_triangles(tmp_path):
+    """The triangle lines are cached by content: a second mesh with other triangles of the same shape gets its own."""
+    rng = np.random.default_rng(1)
+    v = rng.standard_normal((20, 3))
+    f1 = rng.integers(0, 20, size=(15, 3))
+    f2 = f1.copy()
+    f2[3] = [19, 0, 7]
+    for k, f in enumerate((f1, f2, f1, f2[::-1].copy())):
+        _, back = read_obj(write_obj(tmp_path / f"m{k}.obj", v, f))
+        assert np.array_equal(back, f)
+
+
 def test_read_obj_forms_polygons_and_comments(tmp_path):
     text = """# a comment
 mtllib x.mtl

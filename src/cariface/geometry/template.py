@@ -258,9 +258,30 @@ def write_obj(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray) 
     _check_ids(f, len(v), f"write_obj({p}) faces")
     lines = [f"# {len(v)} vertices, {len(f)} faces\n"]
     lines += [f"v {x!r} {y!r} {z!r}\n" for x, y, z in v.tolist()]
-    lines += [f"f {a} {b} {c}\n" for a, b, c in (f + 1).tolist()]
+    lines.append(_face_lines(f))
     _atomic_write_text(p, "".join(lines))
     return p
+
+
+_FACE_LINES: dict[bytes, str] = {}
+
+
+def _face_lines(f: np.ndarray) -> str:
+    """The ``f a b c`` lines of (F, 3) int64 0-based triangles, cached by content.
+
+    Every mesh a checkpoint writes has the template's triangles: formatting their
+    11k lines took a third of writing an OBJ (12 of 36 ms), hashing them takes 0.3.
+    """
+    import hashlib
+
+    key = hashlib.blake2b(f.tobytes(), digest_size=16).digest() + repr(f.shape).encode()
+    text = _FACE_LINES.get(key)
+    if text is None:
+        text = "".join(f"f {a} {b} {c}\n" for a, b, c in (f + 1).tolist())
+        if len(_FACE_LINES) >= 8:  # a few templates per process at most
+            _FACE_LINES.clear()
+        _FACE_LINES[key] = text
+    return text
 
 
 # --------------------------------------------------------------------------- validation
