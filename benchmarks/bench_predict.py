@@ -9,8 +9,8 @@ chains' first stage, and dlib HOG), crop (warp + normalise),
 network + solve (eager: encoder, decoder, sparse mesh solve, contour rule, projection;
 ``Predictor.run_network``), the same through to the landmarks in ONNX Runtime
 (``cariface.export``), and files (``Prediction.save`` with the overlay). The bare
-backbone is the encoder's forward alone on the same crops, measured in the same run;
-ratios are against it (and, for a checkpoint with the test-time flip, also against the
+backbone is the encoder's forward alone on the same crops, measured in the same run, in the
+chunks of faces the Predictor runs (``Predictor.network_batch``: 4 on the CPU); ratios are against it (and, for a checkpoint with the test-time flip, also against the
 backbone on the crops and their mirror images, which such a checkpoint runs). Without ``--ckpt`` an untrained model with the built-in face
 model's template (ResNet-18, 128 px, the demo's shape) is timed: weights do not change
 the cost. Images: ``--images`` (default: the 25 development caricatures when present,
@@ -139,7 +139,7 @@ def main(argv=None) -> None:
     flips = bool(pred.model.hparams.get("eval_flip", False))
     paths = _images(args.images, args.num_images)
     print(f"model: {label}; {len(paths)} images; torch threads {args.threads}; clock {args.clock}; "
-          f"test-time flip {'on' if flips else 'off'}")
+          f"test-time flip {'on' if flips else 'off'}; faces per forward pass {pred.network_batch or 'all'}")
     rows: dict[str, float] = {}
     rgbs = []
     rows["decode"] = _time(lambda: rgbs.__setitem__(slice(None), [read_image(p) for p in paths]), 1) / len(paths)
@@ -170,17 +170,21 @@ def main(argv=None) -> None:
                 pred.run_network(x)
                 if ort is not None:
                     ort(x)  # warm-up
-                table[b] = {
-                    "bare backbone (encoder forward)": _time(lambda: pred.model.encoder(x), args.repeats) / b,
-                }
+                # the backbone in the chunks the Predictor runs (network_batch): a batch of 32 faces
+                # in one pass is slower per face on the CPU, and would flatter the pipeline
+                n = pred.network_batch or b
+                singles = list(x.split(n))
+                bare = lambda: [pred.model.encoder(c) for c in singles]  # noqa: E731
+                table[b] = {"bare backbone (encoder forward)": _time(bare, args.repeats) / b}
                 if flips:
-                    both = torch.cat([x, torch.flip(x, dims=[-1])])
-                    table[b][MIRROR] = _time(lambda: pred.model.encoder(both), args.repeats) / b
+                    pairs = [torch.cat([c, torch.flip(c, dims=[-1])]) for c in singles]
+                    mirrored = lambda: [pred.model.encoder(c) for c in pairs]  # noqa: E731
+                    table[b][MIRROR] = _time(mirrored, args.repeats) / b
                 table[b]["network + solve, eager torch"] = _time(lambda: pred.run_network(x), args.repeats) / b
                 if ort is not None:
                     table[b][ONNX] = _time(lambda: ort(x), args.repeats) / b
                 if args.paired:
-                    ref = (lambda: pred.model.encoder(both)) if flips else (lambda: pred.model.encoder(x))
+                    ref = mirrored if flips else bare
                     paired[b] = _paired(ref, lambda: pred.run_network(x), args.paired)
         for k in table[args.batches[0]]:
             print(f"{k:38s} " + " ".join(f"{1e3 * table[b][k]:12.1f}" for b in args.batches))

@@ -26,7 +26,8 @@ def run(cfg: DictConfig) -> dict:
     pred = Predictor.from_checkpoint(cfg.ckpt_path, device=cfg.get("device", "cpu"), detector=cfg.get("detector"),
                                      refine_passes=None if passes is None else int(passes),
                                      refine_context=cfg.get("refine_context"),
-                                     refine_tol=cfg.get("refine_tol", "checkpoint"))
+                                     refine_tol=cfg.get("refine_tol", "checkpoint"),
+                                     network_batch=cfg.get("network_batch", "auto"))
     out = Path(cfg.out)
     if cfg.get("box") is not None or cfg.get("landmarks") is not None:
         paths = list_images(cfg.input)

@@ -92,6 +92,26 @@ def test_batch_matches_single_and_image_kinds(predictor, tmp_path):
         predictor.predict(a, box=(50, 10, 20, 80))
 
 
+def test_network_batch_chunks_give_each_face_its_own_numbers(tiny_ckpt):
+    """Seven faces in chunks of 3 (3 + 3 + 1, refinement passes included) or all at once: the same predictions."""
+    from cariface import Predictor
+
+    images = [face_picture(seed=s) for s in range(7)]
+    whole = Predictor.from_checkpoint(tiny_ckpt, network_batch=None, refine_passes=1)
+    chunked = Predictor.from_checkpoint(tiny_ckpt, network_batch=3, refine_passes=1)
+    assert whole.network_batch is None and chunked.network_batch == 3
+    assert Predictor.from_checkpoint(tiny_ckpt).network_batch == 4  # "auto" on the CPU
+    for a, b in zip(whole.predict_batch(images), chunked.predict_batch(images)):
+        # float32 round-off only: convolutions and the decoder's product take other paths at other batch sizes
+        np.testing.assert_allclose(b.landmarks, a.landmarks, atol=1e-3)
+        np.testing.assert_allclose(b.vertices, a.vertices, atol=1e-4)
+        np.testing.assert_array_equal(b.landmark_ids, a.landmark_ids)
+        assert b.passes == a.passes == 2
+    for bad in (0, -2, "four", True):
+        with pytest.raises(ValueError, match="network_batch"):
+            Predictor.from_checkpoint(tiny_ckpt, network_batch=bad)
+
+
 def test_custom_detector_calibration_and_fallback(tiny_ckpt):
     from cariface import Predictor
     from cariface.detect import BoxCalibration
