@@ -10,9 +10,10 @@ network + solve (eager: encoder, decoder, sparse mesh solve, contour rule, proje
 ``Predictor.run_network``), the same through to the landmarks in ONNX Runtime
 (``cariface.export``), and files (``Prediction.save`` with the overlay). The bare
 backbone is the encoder's forward alone on the same crops, measured in the same run, in the
-chunks of faces the Predictor runs (``Predictor.network_batch``: 4 on the CPU); ratios are against it (and, for a checkpoint with the test-time flip, also against the
-backbone on the crops and their mirror images, which such a checkpoint runs). Without ``--ckpt`` an untrained model with the built-in face
-model's template (ResNet-18, 128 px, the demo's shape) is timed: weights do not change
+chunks of faces the Predictor runs (``Predictor.network_batch``: 4 on the CPU); ratios are
+against it (and, for a checkpoint with the test-time flip, also against the backbone on the
+crops and their mirror images, which such a checkpoint runs). Without ``--ckpt`` an untrained
+model with the built-in face model's template (ResNet-18, 128 px, the demo's shape) is timed: weights do not change
 the cost. Images: ``--images`` (default: the 25 development caricatures when present,
 else synthetic pictures).
 """

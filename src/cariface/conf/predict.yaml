@@ -18,9 +18,9 @@ box: null                  # [x_min, y_min, x_max, y_max] px: your own face box 
 landmarks: null            # a 68-line "x y" file to crop around (single image input)
 redo: false                # predict again images whose NAME.json exists
 overlay: true              # write NAME_overlay.jpg
-batch_size: 8               # images decoded, detected and predicted together
-network_batch: auto         # at most this many faces per forward pass (auto: 4 on the CPU, where larger
-                            # batches run slower per face; no limit on a GPU); null: the whole batch at once
+batch_size: 8              # images decoded, detected and predicted together
+network_batch: auto        # at most this many faces per forward pass (auto: 4 on the CPU, where larger
+                           # batches run slower per face; no limit on a GPU); null: the whole batch at once
 num_workers: 0             # DataLoader workers decoding and detecting
 device: cpu
 progress: true
