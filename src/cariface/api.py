@@ -42,11 +42,6 @@ from cariface.prediction import Prediction, posed_in_image
 
 __all__ = ["Prediction", "Predictor", "list_images"]
 
-# Faces per forward pass on the CPU (Predictor's network_batch "auto"): one thread, 32 faces with the
-# test-time flip, the transfer / demo checkpoints: 24 / 29 ms per face in chunks of 4, 29 / 29 in
-# chunks of 2, 31 / 32 in chunks of 8, 61 / 71 all at once (docs/benchmarks.md).
-CPU_NETWORK_BATCH = 4
-
 
 def _as_rgb(image, name: str = "image") -> np.ndarray:
     """A path or array -> (H, W, 3) uint8 RGB (grey, RGBA and 16-bit converted)."""
@@ -108,10 +103,10 @@ class Predictor:
             from the second refinement on; "checkpoint": the checkpoint's recommendation.
             ``Prediction.passes`` says how many passes each image had.
         device: where the network runs.
-        network_batch: at most this many faces per forward pass, larger batches go in chunks;
-            "auto": 4 on the CPU (where a batch of 32 ran 2.5 times slower per face than chunks
-            of 4: its activations leave the caches; docs/benchmarks.md), no limit elsewhere;
-            None: no limit.
+        network_batch: at most this many faces per forward pass, larger batches go in chunks
+            (:func:`cariface.model.module.eval_chunk`); "auto": 4 on the CPU (where a batch of 32
+            ran 2.5 times slower per face than chunks of 4: its activations leave the caches;
+            docs/benchmarks.md), no limit elsewhere; None: no limit.
         checkpoint: path recorded in the JSON output.
         crop_scale: override the checkpoint's crop side / landmark-box side (None: as trained).
     """
@@ -122,12 +117,10 @@ class Predictor:
                  network_batch: int | str | None = "auto"):
         import dataclasses
 
+        from cariface.model.module import eval_chunk
+
         self.device = torch.device(device)
-        if network_batch == "auto":
-            network_batch = CPU_NETWORK_BATCH if self.device.type == "cpu" else None
-        if network_batch is not None and (isinstance(network_batch, (str, bool)) or int(network_batch) < 1):
-            raise ValueError(f"network_batch must be None, 'auto' or a positive number of faces, got {network_batch!r}")
-        self.network_batch = None if network_batch is None else int(network_batch)
+        self.network_batch = eval_chunk(network_batch, self.device)
         self.model = model.to(self.device).eval()
         self.spec = spec or InputSpec(image_size=int(model.hparams.image_size))
         if crop_scale is not None:  # e.g. to measure other crops than the training rule
@@ -205,15 +198,8 @@ class Predictor:
 
         In chunks of ``network_batch`` faces; every face's numbers are its own, whatever the chunk.
         """
-        n = self.network_batch
-        if n is None or len(x) <= n:
-            return self._network_chunk(x)
-        parts = [self._network_chunk(x[i : i + n]) for i in range(0, len(x), n)]
-        return {k: torch.cat([part[k] for part in parts]) for k in parts[0]}
-
-    def _network_chunk(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         # the model's label-free rule (eval_contour, head, flip): the same path as validation, test and evaluate
-        out, lm = self.model.eval_landmarks(x.to(self.device))
+        out, lm = self.model.eval_landmarks(x.to(self.device), chunk=self.network_batch)
         return {"vertices": out["vertices"], "pose": out["pose"], "ids": out["landmark_ids"], "landmarks": lm}
 
     def _predict_crops(self, images: Sequence[np.ndarray], crops: list[np.ndarray], passes: Sequence[int]):

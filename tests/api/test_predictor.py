@@ -107,9 +107,12 @@ def test_network_batch_chunks_give_each_face_its_own_numbers(tiny_ckpt):
         np.testing.assert_allclose(b.vertices, a.vertices, atol=1e-4)
         np.testing.assert_array_equal(b.landmark_ids, a.landmark_ids)
         assert b.passes == a.passes == 2
-    for bad in (0, -2, "four", True):
+    for bad in (0, -2, 2.5, "four", True):
         with pytest.raises(ValueError, match="network_batch"):
             Predictor.from_checkpoint(tiny_ckpt, network_batch=bad)
+    from cariface.model.module import eval_chunk
+
+    assert eval_chunk("auto", "cuda") is None and eval_chunk("auto", "cpu") == 4 and eval_chunk(7.0, "cpu") == 7
 
 
 def test_custom_detector_calibration_and_fallback(tiny_ckpt):

@@ -45,6 +45,26 @@ from cariface.utils.imagenet import IMAGENET_MEAN, IMAGENET_STD
 EVAL_CONTOUR_MODES = ("visibility", "fixed")
 HEAD_DEFAULTS = {"enabled": False, "weight": 1.0, "points": "inner", "width": 64}
 TIMED_TEST_BATCHES = 6  # test batches whose prediction is timed again for ms / image
+# Faces per pass of eval_landmarks on the CPU ("auto"). One thread, 32 faces with the test-time flip,
+# the transfer / demo checkpoints: 24 / 29 ms per face in chunks of 4, 29 / 29 in chunks of 2,
+# 31 / 32 in chunks of 8, 61 / 71 all at once: a large batch's activations leave the caches
+# (docs/benchmarks.md, twenty-third landing).
+CPU_EVAL_CHUNK = 4
+
+
+def eval_chunk(chunk: int | str | None, device: torch.device | str) -> int | None:
+    """Faces per pass of :meth:`CariFaceModule.eval_landmarks`: ``"auto"`` -> 4 on the CPU, None (no limit) elsewhere.
+
+    Raises:
+        ValueError: for anything but None, "auto" or a positive integer.
+    """
+    if chunk == "auto":
+        return CPU_EVAL_CHUNK if torch.device(device).type == "cpu" else None
+    if chunk is None:
+        return None
+    if isinstance(chunk, (str, bool)) or int(chunk) != chunk or int(chunk) < 1:
+        raise ValueError(f"the chunk (network_batch) must be None, 'auto' or a positive number of faces, got {chunk!r}")
+    return int(chunk)
 
 
 def median_ms_per_image(timings: list) -> float:
@@ -357,14 +377,26 @@ class CariFaceModule(L.LightningModule):
             return head_landmarks.to(vertices.dtype), ids  # what with_head returns: no projection to throw away
         return self.with_head(project(gather_landmarks(vertices, ids), pose), head_landmarks), ids
 
-    def eval_landmarks(self, image: torch.Tensor) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+    def eval_landmarks(self, image: torch.Tensor, chunk: int | str | None = "auto"
+                       ) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
         """Forward pass and label-free landmarks of crops ``image`` (B,3,S,S): (forward's dict, (B,68,2) crop px).
 
         The dict gains ``landmark_ids`` (B,68), the vertex ids the projected points come from.
 
         With ``eval_flip`` the landmarks are the mean of this crop's and those of its
         mirror image (flipped back and re-ordered); the mesh and pose stay this crop's.
+
+        ``chunk`` faces go through the network at a time (:func:`eval_chunk`; "auto": 4 on
+        the CPU): each face's numbers are its own, to float round-off, whatever the chunk.
         """
+        n = eval_chunk(chunk, image.device)
+        if n is None or image.shape[0] <= n:
+            return self._eval_chunk(image)
+        parts = [self._eval_chunk(part) for part in image.split(n)]
+        return {k: torch.cat([p[0][k] for p in parts]) for k in parts[0][0]}, torch.cat([p[1] for p in parts])
+
+    def _eval_chunk(self, image: torch.Tensor) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+        """:meth:`eval_landmarks` of the crops in one pass."""
         if not self.hparams.get("eval_flip", False):
             return self._eval_once(image)
         # the crop and its mirror go through the network as one batch; when the head gives every
