@@ -1,8 +1,8 @@
 """Milliseconds per image of prediction, by stage, eager torch vs ONNX Runtime, beside the bare backbone.
 
     .venv/bin/python benchmarks/bench_predict.py [--ckpt CKPT] [--images DIR] [--batches 1 32] [--threads 2]
-                                                 [--threads 1 --clock cpu] [--no-flip] [--no-onnx] [--onnx-dtype float64]
-                                                 [--paired ROUNDS]
+                                                 [--threads 1 --clock cpu] [--no-flip] [--head-points all] [--no-onnx]
+                                                 [--onnx-dtype float64] [--paired ROUNDS]
 
 Stages, per image: decode (read the file), detect (each of ``--detectors``, default BlazeFace, the
 chains' first stage, and dlib HOG), crop (warp + normalise),
@@ -116,6 +116,9 @@ def main(argv=None) -> None:
                     help="cpu: this thread's CPU time, with --threads 1 (robust on a machine busy with other "
                          "work, where wall-clock times of multi-threaded torch swing many-fold)")
     ap.add_argument("--no-flip", action="store_true", help="turn the checkpoint's test-time flip off")
+    ap.add_argument("--head-points", choices=("inner", "all"), default=None,
+                    help="points the landmark head gives (model.landmark_head.points, an inference setting: the "
+                         "head is trained on all 68 either way); default: the checkpoint's")
     ap.add_argument("--no-onnx", action="store_true", help="leave out the ONNX Runtime row (no export)")
     ap.add_argument("--onnx-dtype", choices=("float32", "float64"), default="float32",
                     help="dtype of the exported graph's constant solve rows (cariface.export.export_onnx)")
@@ -137,10 +140,15 @@ def main(argv=None) -> None:
     pred, label = _model(args.ckpt, args.image_size)
     if args.no_flip:
         pred.model.hparams.eval_flip = False
+    if args.head_points is not None:
+        if pred.model.landmark_head is None:
+            ap.error("--head-points needs a checkpoint with the landmark head")
+        pred.model.hparams.landmark_head["points"] = args.head_points
     flips = bool(pred.model.hparams.get("eval_flip", False))
     paths = _images(args.images, args.num_images)
     print(f"model: {label}; {len(paths)} images; torch threads {args.threads}; clock {args.clock}; "
-          f"test-time flip {'on' if flips else 'off'}; faces per forward pass {pred.network_batch or 'all'}")
+          f"test-time flip {'on' if flips else 'off'}; head points {_head_points(pred.model)}; "
+          f"faces per forward pass {pred.network_batch or 'all'}")
     rows: dict[str, float] = {}
     rgbs = []
     rows["decode"] = _time(lambda: rgbs.__setitem__(slice(None), [read_image(p) for p in paths]), 1) / len(paths)
@@ -212,12 +220,20 @@ def _timed_checkpoint(args, model, tmp: Path) -> Path:
     if not args.ckpt:
         _save_untrained(model, tmp / "m.ckpt")
         return tmp / "m.ckpt"
-    if not args.no_flip:
+    if not args.no_flip and args.head_points is None:
         return Path(args.ckpt)
     ck = torch.load(args.ckpt, map_location="cpu", weights_only=True)
-    ck["hyper_parameters"]["eval_flip"] = False
-    torch.save(ck, tmp / "no_flip.ckpt")
-    return tmp / "no_flip.ckpt"
+    if args.no_flip:
+        ck["hyper_parameters"]["eval_flip"] = False
+    if args.head_points is not None:
+        ck["hyper_parameters"]["landmark_head"]["points"] = args.head_points
+    torch.save(ck, tmp / "timed.ckpt")
+    return tmp / "timed.ckpt"
+
+
+def _head_points(model) -> str:
+    """The points the landmark head gives, or "none" without a head."""
+    return "none" if model.landmark_head is None else str(model.hparams.landmark_head["points"])
 
 
 def _save_untrained(model, path: Path) -> None:
