@@ -7,8 +7,9 @@
 Stages, per image: decode (read the file), detect (each of ``--detectors``, default BlazeFace, the
 chains' first stage, and dlib HOG), crop (warp + normalise),
 network + solve (eager: encoder, decoder, sparse mesh solve, contour rule, projection;
-``Predictor.run_network``), the same through to the landmarks in ONNX Runtime
-(``cariface.export``), and files (``Prediction.save`` with the overlay). The bare
+``Predictor.run_network``), for a checkpoint whose head gives every landmark the landmarks alone
+(what every refinement pass but an image's last runs: ``run_network(mesh=False)``), the same
+through to the landmarks in ONNX Runtime (``cariface.export``), and files (``Prediction.save`` with the overlay). The bare
 backbone is the encoder's forward alone on the same crops, measured in the same run, in the
 chunks of faces the Predictor runs (``Predictor.network_batch``: 4 on the CPU); ratios are
 against it (and, for a checkpoint with the test-time flip, also against the backbone on the
@@ -66,6 +67,7 @@ def _images(folder: str | None, n: int) -> list[Path]:
 CLOCK = time.perf_counter
 MIRROR = "bare backbone, crop + mirror (flip)"
 ONNX = "network to landmarks, ONNX Runtime"
+QUICK = "landmarks only (a refinement pass)"
 
 
 def _time(fn, repeats: int) -> float:
@@ -190,6 +192,8 @@ def main(argv=None) -> None:
                     mirrored = lambda: [pred.model.encoder(c) for c in pairs]  # noqa: E731
                     table[b][MIRROR] = _time(mirrored, args.repeats) / b
                 table[b]["network + solve, eager torch"] = _time(lambda: pred.run_network(x), args.repeats) / b
+                if pred.model.landmarks_need_no_mesh:  # what every pass but an image's last one runs
+                    table[b][QUICK] = _time(lambda: pred.run_network(x, mesh=False), args.repeats) / b
                 if ort is not None:
                     table[b][ONNX] = _time(lambda: ort(x), args.repeats) / b
                 if args.paired:

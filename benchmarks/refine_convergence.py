@@ -50,7 +50,7 @@ def main(argv=None) -> None:
 
     @torch.no_grad()
     def run(x):
-        return {"landmarks": model.eval_landmarks(x)[1]}
+        return {"landmarks": model.eval_landmarks(x, mesh=False)[1]}
 
     print(f"{args.ckpt}: refinement crops masked at {ctx:g} x the predicted landmark box; crop change in % of the side")
     print("| first crop | refinement k+1 vs k | median | 90th pct | max | share < 1 % | share < 0.5 % "

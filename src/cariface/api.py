@@ -193,24 +193,43 @@ class Predictor:
 
     # ---------------------------------------------------------------- network
     @torch.no_grad()
-    def run_network(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+    def run_network(self, x: torch.Tensor, mesh: bool = True) -> dict[str, torch.Tensor]:
         """Crops (B, 3, S, S) normalised -> dict(vertices (B, V, 3), pose (B, 6), ids (B, 68), landmarks (B, 68, 2) crop px).
 
         In chunks of ``network_batch`` faces; every face's numbers are its own, whatever the chunk.
+        ``mesh=False``: when the landmarks do not need the mesh (a landmark head that gives every
+        point), dict(code (B, shape_dim + 6), landmarks) instead; :meth:`with_meshes` decodes it.
         """
         # the model's label-free rule (eval_contour, head, flip): the same path as validation, test and evaluate
-        out, lm = self.model.eval_landmarks(x.to(self.device), chunk=self.network_batch)
+        out, lm = self.model.eval_landmarks(x.to(self.device), chunk=self.network_batch, mesh=mesh)
+        if "vertices" not in out:
+            return {"code": out["code"], "landmarks": lm}
         return {"vertices": out["vertices"], "pose": out["pose"], "ids": out["landmark_ids"], "landmarks": lm}
+
+    @torch.no_grad()
+    def with_meshes(self, net: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """:meth:`run_network`'s dict with the mesh, pose and ids decoded from ``code`` where ``mesh=False`` left them out."""
+        if "vertices" in net:
+            return net
+        out = self.model.decode_mesh(net["code"].to(self.device), chunk=self.network_batch)
+        return {"vertices": out["vertices"], "pose": out["pose"], "ids": out["landmark_ids"], "landmarks": net["landmarks"]}
 
     def _predict_crops(self, images: Sequence[np.ndarray], crops: list[np.ndarray], passes: Sequence[int]):
         """Run the first pass and the refinement passes for many images at once.
 
+        Only each image's last pass needs a mesh. A pass does not know it is the last until the
+        next crop has been compared with its own (``refine_tol``), so the passes keep their codes
+        and the meshes of the last ones are decoded at the end (for a model whose landmarks need
+        the mesh, every pass has one anyway).
+
         Returns (crops, network outputs, passes each image had)."""
         crops = [np.asarray(c, dtype=np.float64) for c in crops]
         x = torch.stack([self._crop_tensor(im, c) for im, c in zip(images, crops)])
-        net = self.run_network(x)
-        return refine(images, crops, net, passes, self.run_network, self.image_size, self.spec.crop_scale,
-                      self.spec.border, self.refine_context, self.refine_tol)
+        net = self.run_network(x, mesh=False)
+        crops, net, used = refine(images, crops, net, passes, lambda c: self.run_network(c, mesh=False),
+                                  self.image_size, self.spec.crop_scale, self.spec.border, self.refine_context,
+                                  self.refine_tol)
+        return crops, self.with_meshes(net), used
 
     def _assemble(self, rgb, crop, net, i, box, source, info, passes) -> Prediction:
         lm_crop = net["landmarks"][i].double().cpu().numpy()

@@ -115,6 +115,33 @@ def test_network_batch_chunks_give_each_face_its_own_numbers(tiny_ckpt):
     assert eval_chunk("auto", "cuda") is None and eval_chunk("auto", "cpu") == 4 and eval_chunk(7.0, "cpu") == 7
 
 
+def test_head_model_decodes_only_each_images_last_pass(tmp_path):
+    """A head that gives every point: refinement passes skip the mesh and the last pass's is decoded at the
+    end. Each prediction's mesh, pose, ids and landmarks are those of a full pass on its last crop."""
+    from cariface import Predictor
+
+    from .conftest import IMAGE_SIZE, tiny_checkpoint
+
+    ckpt = tiny_checkpoint(tmp_path / "head.ckpt", image_size=IMAGE_SIZE, steps=1, eval_flip=True,
+                           landmark_head={"enabled": True, "points": "all", "width": 8})
+    rec = Predictor.from_checkpoint(ckpt, refine_passes=3, refine_context=None, refine_tol=0.05)
+    assert rec.model.landmarks_need_no_mesh
+    images = [face_picture(100, 140, seed=s) for s in range(3)]
+    preds = rec.predict_batch(images, boxes=[(30, 20, 100, 90)] * 3)
+    assert all(p.passes > 1 for p in preds)
+    for img, p in zip(images, preds):
+        full = rec.run_network(rec._crop_tensor(img, p.crop)[None])  # the last crop, mesh included
+        np.testing.assert_allclose(p.landmarks_crop, full["landmarks"][0].double().numpy(), atol=1e-4)
+        np.testing.assert_allclose(p.vertices, full["vertices"][0].double().numpy(), atol=1e-5)
+        np.testing.assert_allclose(p.pose, full["pose"][0].double().numpy(), atol=1e-5)
+        np.testing.assert_array_equal(p.landmark_ids, full["ids"][0].numpy())
+    x0 = rec._crop_tensor(images[0], preds[0].crop)[None]
+    quick = rec.run_network(x0, mesh=False)
+    assert set(quick) == {"code", "landmarks"}
+    np.testing.assert_allclose(rec.with_meshes(quick)["vertices"].numpy(), rec.run_network(x0)["vertices"].numpy(),
+                               atol=1e-5)
+
+
 def test_custom_detector_calibration_and_fallback(tiny_ckpt):
     from cariface import Predictor
     from cariface.detect import BoxCalibration

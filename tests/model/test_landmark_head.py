@@ -155,6 +155,33 @@ def test_flip_in_one_batch_equals_two_passes(points):
     assert torch.equal(out["landmark_ids"], ref_out["landmark_ids"])
 
 
+@pytest.mark.parametrize("flip", [True, False])
+@pytest.mark.parametrize("points", ["all", "inner"])
+def test_landmarks_without_the_mesh_and_the_mesh_later(points, flip):
+    """eval_landmarks(mesh=False) skips the mesh only when the head gives every point; the same landmarks,
+    and decode_mesh of its codes gives the same mesh, pose and ids as the full pass."""
+    torch.manual_seed(2)
+    m = CariFaceModule(template="tiny", template_obj=tiny_template(), image_size=32, encoder={"arch": "resnet18"},
+                       pca_init=False, decoder_hidden=[32, 16], shape_dim=24, eval_flip=flip,
+                       landmark_head={"enabled": True, "width": 8, "points": points}).eval()
+    x = torch.randn(5, 3, 32, 32)
+    with torch.no_grad():
+        out, lm = m.eval_landmarks(x)
+        quick, quick_lm = m.eval_landmarks(x, chunk=2, mesh=False)
+        assert m.landmarks_need_no_mesh == (points == "all")
+        if points == "inner":  # the contour comes from the mesh: nothing to skip
+            assert set(quick) == set(out)
+            torch.testing.assert_close(quick_lm, lm, atol=1e-4, rtol=0)  # other chunks: round-off
+            return
+        assert set(quick) == {"code"} and quick["code"].shape == (5, 24 + 6)
+        torch.testing.assert_close(quick_lm, lm, atol=1e-5, rtol=0)
+        later = m.decode_mesh(quick["code"], chunk=3)  # other chunks than either pass: round-off only
+    assert set(later) == set(out) - {"head_landmarks"}
+    for k in ("dr", "vertices", "pose"):
+        torch.testing.assert_close(later[k], out[k], atol=1e-5, rtol=1e-5)
+    assert torch.equal(later["landmark_ids"], out["landmark_ids"])
+
+
 def test_folded_batch_norms_give_the_heads_points_in_evaluation():
     """Evaluation without autograd runs the blocks with each batch norm folded into its convolution."""
     torch.manual_seed(0)

@@ -101,7 +101,7 @@ def predict_real(model, real: RealSet, batch_size: int = 16) -> np.ndarray:
     for i in range(0, len(real.names), batch_size):
         x = real.images[i:i + batch_size].to(device)
         # the label-free path of validation and Predictor
-        out.append(model.eval_landmarks(x)[1].double().cpu().numpy())
+        out.append(model.eval_landmarks(x, mesh=False)[1].double().cpu().numpy())
     pred = np.concatenate(out) if out else np.zeros((0, 68, 2))
     return uncrop_landmarks(pred, real.crops)
 
@@ -157,7 +157,8 @@ def refined_predictions(model, spec, real: RealSet, images: list[np.ndarray], re
 
     @torch.no_grad()
     def run(x):
-        out = [model.eval_landmarks(x[i:i + batch_size].to(device))[1].cpu() for i in range(0, len(x), batch_size)]
+        out = [model.eval_landmarks(x[i:i + batch_size].to(device), mesh=False)[1].cpu()
+               for i in range(0, len(x), batch_size)]
         return {"landmarks": torch.cat(out)}
 
     n = len(real.names)

@@ -377,7 +377,7 @@ class CariFaceModule(L.LightningModule):
             return head_landmarks.to(vertices.dtype), ids  # what with_head returns: no projection to throw away
         return self.with_head(project(gather_landmarks(vertices, ids), pose), head_landmarks), ids
 
-    def eval_landmarks(self, image: torch.Tensor, chunk: int | str | None = "auto"
+    def eval_landmarks(self, image: torch.Tensor, chunk: int | str | None = "auto", mesh: bool = True
                        ) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
         """Forward pass and label-free landmarks of crops ``image`` (B,3,S,S): (forward's dict, (B,68,2) crop px).
 
@@ -388,23 +388,53 @@ class CariFaceModule(L.LightningModule):
 
         ``chunk`` faces go through the network at a time (:func:`eval_chunk`; "auto": 4 on
         the CPU): each face's numbers are its own, to float round-off, whatever the chunk.
+
+        ``mesh=False`` is for callers that need only the landmarks (a refinement pass, scoring):
+        when they do not come from the mesh (:attr:`landmarks_need_no_mesh`), nothing is decoded
+        or solved, and the dict holds only ``code`` (B, shape_dim + 6), the encoder's output, from
+        which :meth:`decode_mesh` gives the mesh later. The landmarks are the same numbers. Otherwise
+        it changes nothing.
         """
         n = eval_chunk(chunk, image.device)
         if n is None or image.shape[0] <= n:
-            return self._eval_chunk(image)
-        parts = [self._eval_chunk(part) for part in image.split(n)]
+            return self._eval_chunk(image, mesh)
+        parts = [self._eval_chunk(part, mesh) for part in image.split(n)]
         return {k: torch.cat([p[0][k] for p in parts]) for k in parts[0][0]}, torch.cat([p[1] for p in parts])
 
-    def _eval_chunk(self, image: torch.Tensor) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+    @property
+    def landmarks_need_no_mesh(self) -> bool:
+        """Whether the label-free landmarks come from the landmark head alone (``points: all``), mirror included."""
+        return self.head_gives_every_point and type(self).forward is CariFaceModule.forward
+
+    def decode_mesh(self, code: torch.Tensor, chunk: int | str | None = "auto") -> dict[str, torch.Tensor]:
+        """The mesh of crops whose landmarks came from ``eval_landmarks(mesh=False)``.
+
+        Args:
+            code: (B, shape_dim + 6) that call's ``code``.
+            chunk: faces per pass, as for :meth:`eval_landmarks`.
+        Returns:
+            :meth:`eval_landmarks`'s dict without ``head_landmarks``: dr, vertices, pose and
+            landmark_ids (the contour rule's, label-free), the same numbers to float round-off.
+        """
+        n = eval_chunk(chunk, code.device)
+        parts = []
+        for part in (code,) if n is None or code.shape[0] <= n else code.split(n):
+            out = self.decode(part)
+            out["landmark_ids"] = self.eval_landmark_ids(out["vertices"], out["pose"])
+            parts.append(out)
+        return {k: torch.cat([p[k] for p in parts]) for k in parts[0]}
+
+    def _eval_chunk(self, image: torch.Tensor, mesh: bool = True) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
         """:meth:`eval_landmarks` of the crops in one pass."""
+        if not mesh and self.landmarks_need_no_mesh:
+            return self._head_landmarks_only(image)
         if not self.hparams.get("eval_flip", False):
             return self._eval_once(image)
         # the crop and its mirror go through the network as one batch; when the head gives every
         # point, the mirror's mesh is never looked at, so only the crops' codes are decoded and solved
         B = image.shape[0]
         both = torch.cat([image, torch.flip(image, dims=[-1])])
-        head_only = self.head_gives_every_point and type(self).forward is CariFaceModule.forward
-        if head_only:
+        if self.landmarks_need_no_mesh:
             enc, head = self.encode(both)
             out = self.decode(enc[:B], head[:B])
             lm, out["landmark_ids"] = self._eval_points(out["vertices"], out["pose"], out["head_landmarks"])
@@ -414,6 +444,16 @@ class CariFaceModule(L.LightningModule):
             out = {k: v[:B] for k, v in out.items()}
             lm, mirrored = lm[:B], lm[B:]
         return out, 0.5 * (lm + self.mirror_landmarks(mirrored, image.shape[-1]))
+
+    def _head_landmarks_only(self, image: torch.Tensor) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+        """:meth:`_eval_chunk` without the mesh, for a head that gives every point: ({"code"}, landmarks)."""
+        B = image.shape[0]
+        flip = bool(self.hparams.get("eval_flip", False))
+        enc, head = self.encode(torch.cat([image, torch.flip(image, dims=[-1])]) if flip else image)
+        lm = head[:B].to(torch.float32)  # the dtype of the mesh path's (its vertices are solved in float32)
+        if flip:
+            lm = 0.5 * (lm + self.mirror_landmarks(head[B:].to(lm.dtype), image.shape[-1]))
+        return {"code": enc[:B]}, lm
 
     def _eval_once(self, image: torch.Tensor) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
         """:meth:`eval_landmarks` of one crop, without the flip."""
