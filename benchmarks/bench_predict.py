@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/bench_predict.py [--ckpt CKPT] [--images DIR] [--batches 1 32] [--threads 2]
                                                  [--threads 1 --clock cpu] [--no-flip] [--head-points all] [--no-onnx]
-                                                 [--onnx-dtype float64] [--paired ROUNDS]
+                                                 [--onnx-dtype float64] [--paired ROUNDS] [--refined ROUNDS]
 
 Stages, per image: decode (read the file), detect (each of ``--detectors``, default BlazeFace, the
 chains' first stage, and dlib HOG), crop (warp + normalise),
@@ -121,6 +121,10 @@ def main(argv=None) -> None:
     ap.add_argument("--head-points", choices=("inner", "all"), default=None,
                     help="points the landmark head gives (model.landmark_head.points, an inference setting: the "
                          "head is trained on all 68 either way); default: the checkpoint's")
+    ap.add_argument("--refined", type=int, default=0, metavar="ROUNDS",
+                    help="also time whole predictions with the checkpoint's refinement (crops, every pass, the "
+                         "last pass's mesh; first crops from the first of --detectors, found beforehand) against "
+                         "the backbone run as many times, in ROUNDS interleaved rounds")
     ap.add_argument("--no-onnx", action="store_true", help="leave out the ONNX Runtime row (no export)")
     ap.add_argument("--onnx-dtype", choices=("float32", "float64"), default="float32",
                     help="dtype of the exported graph's constant solve rows (cariface.export.export_onnx)")
@@ -192,7 +196,7 @@ def main(argv=None) -> None:
                     mirrored = lambda: [pred.model.encoder(c) for c in pairs]  # noqa: E731
                     table[b][MIRROR] = _time(mirrored, args.repeats) / b
                 table[b]["network + solve, eager torch"] = _time(lambda: pred.run_network(x), args.repeats) / b
-                if pred.model.landmarks_need_no_mesh:  # what every pass but an image's last one runs
+                if getattr(pred.model, "landmarks_need_no_mesh", False):  # what every pass but the last runs
                     table[b][QUICK] = _time(lambda: pred.run_network(x, mesh=False), args.repeats) / b
                 if ort is not None:
                     table[b][ONNX] = _time(lambda: ort(x), args.repeats) / b
@@ -217,6 +221,28 @@ def main(argv=None) -> None:
                 print(f"batch {b}, {args.paired} interleaved rounds: network + solve = {med:.2f}x (quartiles "
                       f"{q25:.2f}-{q75:.2f}) the {'backbone on the crop and its mirror' if flips else 'bare backbone'}"
                       f"; with the crop (best-of ratio {crop:.2f}) {med + crop:.2f}x (goal <= 1.3)")
+        if args.refined:
+            _refined_row(pred, rgbs, args.detectors[0] if args.detectors else None, x_all[:1], flips, args.refined)
+
+
+def _refined_row(pred, rgbs, detector: str | None, crop: torch.Tensor, flips: bool, rounds: int) -> None:
+    """Whole predictions, one image at a time, with the checkpoint's refinement, against the backbone
+    (on the crop and its mirror with the flip) run once per pass each image had."""
+    from cariface import Predictor
+
+    rec = Predictor(pred.model, spec=pred.spec, detector=detector, network_batch=pred.network_batch)
+    firsts = [rec.first_crop(im) for im in rgbs]  # detection is not timed
+    passes = [rec._finish([im], [f], None)[0].passes for im, f in zip(rgbs, firsts)]
+    ref = torch.cat([crop, torch.flip(crop, dims=[-1])]) if flips else crop
+    with torch.no_grad():
+        base = lambda: [pred.model.encoder(ref) for n in passes for _ in range(n)]  # noqa: E731
+        pipe = lambda: [rec._finish([im], [f], None) for im, f in zip(rgbs, firsts)]  # noqa: E731
+        ms = _time(pipe, 1) / len(rgbs)
+        med, q25, q75 = _paired(base, pipe, rounds)
+    print(f"predict with the checkpoint's refinement (at most {rec.refine_passes} passes, tol {rec.refine_tol}; first "
+          f"crops from {detector or 'the whole image'}): {1e3 * ms:.1f} ms per image, {np.mean(passes):.2f} passes; "
+          f"{rounds} interleaved rounds: {med:.2f}x (quartiles {q25:.2f}-{q75:.2f}) the "
+          f"{'backbone on the crop and its mirror' if flips else 'bare backbone'} run once per pass")
 
 
 def _timed_checkpoint(args, model, tmp: Path) -> Path:
