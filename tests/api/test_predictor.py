@@ -124,6 +124,7 @@ def test_head_model_decodes_only_each_images_last_pass(tmp_path):
 
     ckpt = tiny_checkpoint(tmp_path / "head.ckpt", image_size=IMAGE_SIZE, steps=1, eval_flip=True,
                            landmark_head={"enabled": True, "points": "all", "width": 8})
+    # no context mask, so a pass's input is the plain crop of its square (Prediction.crop for the last pass)
     rec = Predictor.from_checkpoint(ckpt, refine_passes=3, refine_context=None, refine_tol=0.05)
     assert rec.model.landmarks_need_no_mesh
     images = [face_picture(100, 140, seed=s) for s in range(3)]
