@@ -135,14 +135,19 @@ def test_flip_averaged_landmarks_are_mirror_symmetric(head):
     assert not torch.allclose(lm, plain, atol=1e-3)  # the flip changed the answer (an untrained net is not symmetric)
 
 
+def _eval_model(points: str, flip: bool) -> CariFaceModule:
+    """A tiny module in evaluation mode with an 8-channel head giving ``points``, the test-time flip on or off."""
+    return CariFaceModule(template="tiny", template_obj=tiny_template(), image_size=32, encoder={"arch": "resnet18"},
+                          pca_init=False, decoder_hidden=[32, 16], shape_dim=24, eval_flip=flip,
+                          landmark_head={"enabled": True, "width": 8, "points": points}).eval()
+
+
 @pytest.mark.parametrize("points", ["all", "inner"])
 def test_flip_in_one_batch_equals_two_passes(points):
     """The crop and its mirror run as one batch (the mirror's mesh skipped when the head gives every point):
     the landmarks, mesh, pose and ids of two separate passes."""
     torch.manual_seed(1)
-    m = CariFaceModule(template="tiny", template_obj=tiny_template(), image_size=32, encoder={"arch": "resnet18"},
-                       pca_init=False, decoder_hidden=[32, 16], shape_dim=24, eval_flip=True,
-                       landmark_head={"enabled": True, "width": 8, "points": points}).eval()
+    m = _eval_model(points, flip=True)
     x = torch.randn(3, 3, 32, 32)
     with torch.no_grad():
         out, lm = m.eval_landmarks(x)
@@ -161,9 +166,7 @@ def test_landmarks_without_the_mesh_and_the_mesh_later(points, flip):
     """eval_landmarks(mesh=False) skips the mesh only when the head gives every point; the same landmarks,
     and decode_mesh of its codes gives the same mesh, pose and ids as the full pass."""
     torch.manual_seed(2)
-    m = CariFaceModule(template="tiny", template_obj=tiny_template(), image_size=32, encoder={"arch": "resnet18"},
-                       pca_init=False, decoder_hidden=[32, 16], shape_dim=24, eval_flip=flip,
-                       landmark_head={"enabled": True, "width": 8, "points": points}).eval()
+    m = _eval_model(points, flip)
     x = torch.randn(5, 3, 32, 32)
     with torch.no_grad():
         out, lm = m.eval_landmarks(x)
