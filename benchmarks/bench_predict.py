@@ -9,8 +9,8 @@ chains' first stage, and dlib HOG), crop (warp + normalise),
 network + solve (eager: encoder, decoder, sparse mesh solve, contour rule, projection;
 ``Predictor.run_network``), for a checkpoint whose head gives every landmark the landmarks alone
 (what every refinement pass but an image's last runs: ``run_network(mesh=False)``), the same
-through to the landmarks in ONNX Runtime (``cariface.export``), and files (``Prediction.save`` with the overlay). The bare
-backbone is the encoder's forward alone on the same crops, measured in the same run, in the
+through to the landmarks in ONNX Runtime (``cariface.export``), and files (``Prediction.save``
+with the overlay). The bare backbone is the encoder's forward alone on the same crops, measured in the same run, in the
 chunks of faces the Predictor runs (``Predictor.network_batch``: 4 on the CPU); ratios are
 against it (and, for a checkpoint with the test-time flip, also against the backbone on the
 crops and their mirror images, which such a checkpoint runs). Without ``--ckpt`` an untrained

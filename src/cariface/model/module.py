@@ -419,41 +419,39 @@ class CariFaceModule(L.LightningModule):
         n = eval_chunk(chunk, code.device)
         parts = []
         for part in (code,) if n is None or code.shape[0] <= n else code.split(n):
-            out = self.decode(part)
-            out["landmark_ids"] = self.eval_landmark_ids(out["vertices"], out["pose"])
-            parts.append(out)
+            parts.append(self._decoded(part))
         return {k: torch.cat([p[k] for p in parts]) for k in parts[0]}
+
+    def _decoded(self, code: torch.Tensor, head_lm: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """:meth:`decode` with the label-free landmark ids (``landmark_ids`` (B, 68)) of the decoded mesh."""
+        out = self.decode(code, head_lm)
+        out["landmark_ids"] = self.eval_landmark_ids(out["vertices"], out["pose"])
+        return out
 
     def _eval_chunk(self, image: torch.Tensor, mesh: bool = True) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
         """:meth:`eval_landmarks` of the crops in one pass."""
-        if not mesh and self.landmarks_need_no_mesh:
-            return self._head_landmarks_only(image)
+        if self.landmarks_need_no_mesh:
+            return self._eval_head_points(image, mesh)
         if not self.hparams.get("eval_flip", False):
             return self._eval_once(image)
-        # the crop and its mirror go through the network as one batch; when the head gives every
-        # point, the mirror's mesh is never looked at, so only the crops' codes are decoded and solved
+        # the crop and its mirror go through the network as one batch
         B = image.shape[0]
-        both = torch.cat([image, torch.flip(image, dims=[-1])])
-        if self.landmarks_need_no_mesh:
-            enc, head = self.encode(both)
-            out = self.decode(enc[:B], head[:B])
-            lm, out["landmark_ids"] = self._eval_points(out["vertices"], out["pose"], out["head_landmarks"])
-            mirrored = head[B:].to(lm.dtype)
-        else:
-            out, lm = self._eval_once(both)
-            out = {k: v[:B] for k, v in out.items()}
-            lm, mirrored = lm[:B], lm[B:]
-        return out, 0.5 * (lm + self.mirror_landmarks(mirrored, image.shape[-1]))
+        out, lm = self._eval_once(torch.cat([image, torch.flip(image, dims=[-1])]))
+        return {k: v[:B] for k, v in out.items()}, 0.5 * (lm[:B] + self.mirror_landmarks(lm[B:], image.shape[-1]))
 
-    def _head_landmarks_only(self, image: torch.Tensor) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
-        """:meth:`_eval_chunk` without the mesh, for a head that gives every point: ({"code"}, landmarks)."""
+    def _eval_head_points(self, image: torch.Tensor, mesh: bool) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+        """:meth:`_eval_chunk` for a head that gives every point: the landmarks are the head's (with the flip,
+        the mean of the crop's and its mirror's, one batch); only the crops' codes are decoded and solved, and
+        none with ``mesh=False``, which returns ({"code"}, landmarks)."""
         B = image.shape[0]
         flip = bool(self.hparams.get("eval_flip", False))
         enc, head = self.encode(torch.cat([image, torch.flip(image, dims=[-1])]) if flip else image)
-        lm = head[:B].to(torch.float32)  # the dtype of the mesh path's (its vertices are solved in float32)
+        lm = head[:B].to(torch.float32)  # the projected points' dtype: the solve runs in float32
         if flip:
             lm = 0.5 * (lm + self.mirror_landmarks(head[B:].to(lm.dtype), image.shape[-1]))
-        return {"code": enc[:B]}, lm
+        if not mesh:
+            return {"code": enc[:B]}, lm
+        return self._decoded(enc[:B], head[:B]), lm
 
     def _eval_once(self, image: torch.Tensor) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
         """:meth:`eval_landmarks` of one crop, without the flip."""
