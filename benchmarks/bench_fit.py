@@ -77,13 +77,13 @@ def main(argv=None) -> None:
     if args.threads:
         torch.set_num_threads(args.threads)
 
-    from cariface.space.fitting import CombinationBasis, RingData, fit_combination, fit_meshes, ring_gram
+    from cariface.space.reference_weights import CombinationBasis, RingData, fit_combination, fit_meshes
 
     dm, ref, targets, label = setup(args.targets, args.seed)
     basis_dr = ref.dr_tensor()
     ring = RingData.from_model(dm)
     t0 = time.perf_counter()
-    basis = CombinationBasis(basis_dr, ring_gram(ring))
+    basis = CombinationBasis(basis_dr, ring)
     basis.hessian_at_zero()
     setup_s = time.perf_counter() - t0
     tg = torch.as_tensor(targets)

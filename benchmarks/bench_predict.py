@@ -7,8 +7,8 @@
 Stages, per image: decode (read the file), detect (each of ``--detectors``, default BlazeFace, the
 chains' first stage, and dlib HOG), crop (warp + normalise),
 network + solve (eager: encoder, decoder, sparse mesh solve, contour rule, projection;
-``Predictor.run_network``), for a checkpoint whose head gives every landmark the landmarks alone
-(what every refinement pass but an image's last runs: ``run_network(mesh=False)``), the same
+``CariFaceNet.infer``), for a checkpoint whose head gives every landmark the landmarks alone
+(what every refinement pass but an image's last runs: ``infer(mesh=False)``), the same
 through to the landmarks in ONNX Runtime (``cariface.export``), and files (``Prediction.save``
 with the overlay). The bare backbone is the encoder's forward alone on the same crops, measured in the same run, in the
 chunks of faces the Predictor runs (``Predictor.network_batch``: 4 on the CPU); ratios are
@@ -37,11 +37,11 @@ def _model(ckpt: str | None, image_size: int):
     from cariface import Predictor
 
     if ckpt:
-        return Predictor.from_checkpoint(ckpt, refine_passes=0), str(ckpt)
+        return Predictor.from_checkpoint(ckpt, refine_passes=0), str(ckpt), None
     from cariface.model.module import CariFaceModule
 
     m = CariFaceModule(template="bfm", image_size=image_size, encoder={"arch": "resnet18"}, pca_init=False)
-    return Predictor(m, refine_passes=0), f"untrained ResNet-18, bfm template, {image_size} px"
+    return Predictor(m, refine_passes=0), f"untrained ResNet-18, bfm template, {image_size} px", m
 
 
 def _images(folder: str | None, n: int) -> list[Path]:
@@ -142,18 +142,24 @@ def main(argv=None) -> None:
     from cariface.data.formats import read_image
     from cariface.detect import make_detector
     from cariface.export import OnnxLandmarks, export_onnx
+    from cariface.inference.faces import crop_tensor
 
-    pred, label = _model(args.ckpt, args.image_size)
+    pred, label, module = _model(args.ckpt, args.image_size)
+    net = pred.model
     if args.no_flip:
-        pred.model.hparams.eval_flip = False
+        net.eval_flip = False
     if args.head_points is not None:
-        if pred.model.landmark_head is None:
+        if net.landmark_head is None:
             ap.error("--head-points needs a checkpoint with the landmark head")
-        pred.model.hparams.landmark_head["points"] = args.head_points
-    flips = bool(pred.model.hparams.get("eval_flip", False))
+        net.head_points = args.head_points
+    flips = net.eval_flip
+
+    def infer(x, mesh=True):
+        return net.infer(x, chunk=pred.network_batch, mesh=mesh)
+
     paths = _images(args.images, args.num_images)
     print(f"model: {label}; {len(paths)} images; torch threads {args.threads}; clock {args.clock}; "
-          f"test-time flip {'on' if flips else 'off'}; head points {_head_points(pred.model)}; "
+          f"test-time flip {'on' if flips else 'off'}; head points {_head_points(net)}; "
           f"faces per forward pass {pred.network_batch or 'all'}")
     rows: dict[str, float] = {}
     rgbs = []
@@ -164,14 +170,16 @@ def main(argv=None) -> None:
         det.detect(rgbs[0])  # warm-up: a TensorFlow Lite interpreter plans its first call
         detect_rows.append(f"detect ({name})")
         rows[detect_rows[-1]] = _time(lambda: [det.detect(im) for im in rgbs], 1) / len(paths)
-    firsts = [pred.first_crop(im) for im in rgbs]  # whole-image crops: detection is timed on its own
+    firsts = [pred.find_face(im) for im in rgbs]  # whole-image crops: detection is timed on its own
     crops = []
-    rows["crop"] = _time(lambda: crops.__setitem__(slice(None), [pred._crop_tensor(im, f[0]) for im, f in
-                                                                  zip(rgbs, firsts)]), args.repeats) / len(paths)
+    rows["crop"] = _time(lambda: crops.__setitem__(slice(None), [crop_tensor(im, f.crop, pred.image_size,
+                                                                             pred.spec.border)
+                                                                 for im, f in zip(rgbs, firsts)]),
+                         args.repeats) / len(paths)
     x_all = torch.stack(crops)
     with tempfile.TemporaryDirectory() as tmp:
         ort = None if args.no_onnx else OnnxLandmarks(
-            export_onnx(_timed_checkpoint(args, pred.model, Path(tmp)), Path(tmp) / "m.onnx", dtype=args.onnx_dtype),
+            export_onnx(_timed_checkpoint(args, module, Path(tmp)), Path(tmp) / "m.onnx", dtype=args.onnx_dtype),
             threads=args.threads)
         p0 = pred.predict_batch(rgbs[:1])[0]
         rows["files (txt, 2 obj, json, overlay)"] = _time(lambda: p0.save(tmp, "bench", rgbs[0]), args.repeats)
@@ -182,27 +190,27 @@ def main(argv=None) -> None:
         for b in args.batches:
             x = x_all[:b] if len(x_all) >= b else x_all.repeat((b + len(x_all) - 1) // len(x_all), 1, 1, 1)[:b]
             with torch.no_grad():
-                pred.run_network(x)
+                infer(x)
                 if ort is not None:
                     ort(x)  # warm-up
                 # the backbone in the chunks the Predictor runs (network_batch): a batch of 32 faces
                 # in one pass is slower per face on the CPU, and would flatter the pipeline
                 n = pred.network_batch or b
                 singles = list(x.split(n))
-                bare = lambda: [pred.model.encoder(c) for c in singles]  # noqa: E731
+                bare = lambda: [net.encoder(c) for c in singles]  # noqa: E731
                 table[b] = {"bare backbone (encoder forward)": _time(bare, args.repeats) / b}
                 if flips:
                     pairs = [torch.cat([c, torch.flip(c, dims=[-1])]) for c in singles]
-                    mirrored = lambda: [pred.model.encoder(c) for c in pairs]  # noqa: E731
+                    mirrored = lambda: [net.encoder(c) for c in pairs]  # noqa: E731
                     table[b][MIRROR] = _time(mirrored, args.repeats) / b
-                table[b]["network + solve, eager torch"] = _time(lambda: pred.run_network(x), args.repeats) / b
-                if getattr(pred.model, "landmarks_need_no_mesh", False):  # what every pass but the last runs
-                    table[b][QUICK] = _time(lambda: pred.run_network(x, mesh=False), args.repeats) / b
+                table[b]["network + solve, eager torch"] = _time(lambda: infer(x), args.repeats) / b
+                if net.landmarks_need_no_mesh:  # what every pass but the last runs
+                    table[b][QUICK] = _time(lambda: infer(x, mesh=False), args.repeats) / b
                 if ort is not None:
                     table[b][ONNX] = _time(lambda: ort(x), args.repeats) / b
                 if args.paired:
                     ref = mirrored if flips else bare
-                    paired[b] = _paired(ref, lambda: pred.run_network(x), args.paired)
+                    paired[b] = _paired(ref, lambda: infer(x), args.paired)
         for k in table[args.batches[0]]:
             print(f"{k:38s} " + " ".join(f"{1e3 * table[b][k]:12.1f}" for b in args.batches))
         for b in args.batches:
@@ -230,8 +238,9 @@ def _refined_row(pred, rgbs, detector: str | None, crop: torch.Tensor, flips: bo
     (on the crop and its mirror with the flip) run once per pass each image had."""
     from cariface import Predictor
 
-    rec = Predictor(pred.model, spec=pred.spec, detector=detector, network_batch=pred.network_batch)
-    firsts = [rec.first_crop(im) for im in rgbs]  # detection is not timed
+    rec = Predictor(pred.model, spec=pred.spec, detector=detector, network_batch=pred.network_batch,
+                    recommended=pred.recommended)
+    firsts = [rec.find_face(im) for im in rgbs]  # detection is not timed
     passes = [rec._finish([im], [f], None)[0].passes for im, f in zip(rgbs, firsts)]
     ref = torch.cat([crop, torch.flip(crop, dims=[-1])]) if flips else crop
     with torch.no_grad():
@@ -245,10 +254,11 @@ def _refined_row(pred, rgbs, detector: str | None, crop: torch.Tensor, flips: bo
           f"{'backbone on the crop and its mirror' if flips else 'bare backbone'} run once per pass")
 
 
-def _timed_checkpoint(args, model, tmp: Path) -> Path:
-    """A checkpoint of the model being timed, for the export (the graph follows its checkpoint's settings)."""
+def _timed_checkpoint(args, module, tmp: Path) -> Path:
+    """A checkpoint of the model being timed, for the export (the graph follows its checkpoint's settings);
+    ``module``: the untrained CariFaceModule timed without ``--ckpt``."""
     if not args.ckpt:
-        _save_untrained(model, tmp / "m.ckpt")
+        _save_untrained(module, tmp / "m.ckpt")
         return tmp / "m.ckpt"
     if not args.no_flip and args.head_points is None:
         return Path(args.ckpt)
@@ -261,16 +271,16 @@ def _timed_checkpoint(args, model, tmp: Path) -> Path:
     return tmp / "timed.ckpt"
 
 
-def _head_points(model) -> str:
+def _head_points(net) -> str:
     """The points the landmark head gives, or "none" without a head."""
-    return "none" if model.landmark_head is None else str(model.hparams.landmark_head["points"])
+    return "none" if net.landmark_head is None else str(net.head_points)
 
 
 def _save_untrained(model, path: Path) -> None:
     """A checkpoint dict like a training run's, for the untrained benchmark model."""
-    from cariface.model.input_spec import INPUT_KEY, InputSpec
     from cariface.geometry.template import template_to_tensors
     from cariface.model.checkpoint import TEMPLATE_KEY
+    from cariface.model.input_spec import INPUT_KEY, InputSpec
 
     hp = dict(model.hparams)
     torch.save({"state_dict": model.state_dict(), "hyper_parameters": hp,

@@ -78,14 +78,14 @@ def main() -> None:
         else:
             batch = random_batch()
         t1 = _t()
-        out = model.encoder(batch["image"])
+        out = model.net.encoder(batch["image"])
         t2 = _t()
         code, raw = out[:, : model.hparams.shape_dim], out[:, model.hparams.shape_dim:]
-        dr = model.decoder(code)
+        dr = model.net.decoder(code)
         t3 = _t()
-        verts = model.deformation.decode(dr.float())
-        pose = model.pose_head(raw)
-        lm = model.predict_landmarks(verts, pose, batch["landmarks"])
+        verts = model.net.deformation.decode(dr.float())
+        pose = model.net.pose_head(raw)
+        lm = model.net.label_landmarks(verts, pose, batch["landmarks"])
         t4 = _t()
         l_ver, l_lan = model._losses(batch, {"vertices": verts}, lm)
         loss = l_ver + 1e-3 * l_lan
@@ -99,8 +99,8 @@ def main() -> None:
         c = code.detach().requires_grad_(True)
         p = pose.detach()
         g0 = _t()
-        v2 = model.deformation.decode(model.decoder(c).float())
-        lm2 = model.predict_landmarks(v2, p, batch["landmarks"])
+        v2 = model.net.deformation.decode(model.net.decoder(c).float())
+        lm2 = model.net.label_landmarks(v2, p, batch["landmarks"])
         (v2.square().sum() + lm2.square().sum()).backward()
         g1 = _t()
         if step == 0:

@@ -121,14 +121,14 @@ def step_section(rows: list, dev: torch.device, size: dict, tpl, amp: bool) -> N
         t: list[float] = []
         mark(t)
         with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=amp):
-            out = model.encoder(batch["image"])
+            out = model.net.encoder(batch["image"])
             mark(t)
             code, raw = out[:, : model.hparams.shape_dim], out[:, model.hparams.shape_dim:]
-            dr = model.decoder(code)
+            dr = model.net.decoder(code)
             mark(t)
-        verts = model.deformation.decode(dr.float())  # outside autocast, as in CariFaceModule.forward
-        pose = model.pose_head(raw.float())
-        lm = model.predict_landmarks(verts, pose, batch["landmarks"])
+        verts = model.net.deformation.decode(dr.float())  # outside autocast, as in CariFaceNet.decode_code
+        pose = model.net.pose_head(raw.float())
+        lm = model.net.label_landmarks(verts, pose, batch["landmarks"])
         mark(t)
         l_ver, l_lan = model._losses(batch, {"vertices": verts}, lm)
         opt.zero_grad()
@@ -154,8 +154,7 @@ def inference_section(rows: list, dev: torch.device, size: dict, tpl) -> None:
         images = _batch(tpl, size, dev, B)["image"]
 
         def run(images=images):
-            out = model(images)
-            model.predict_landmarks(out["vertices"], out["pose"])
+            model.net.infer(images)
 
         sec = _timed(run, dev, max(3, size["repeats"]))
         rows.append(("inference", f"batch {B}, {size['image']} px, {size['arch']}", f"{1e3 * sec / B:.2f} ms/image"))

@@ -39,25 +39,25 @@ def main(argv=None) -> None:
     import torch
 
     from cariface.data.crop import crop_change
-    from cariface.data.inference import refine
     from cariface.eval.transfer import load_real_set, read_originals
-    from cariface.model.checkpoint import load_checkpoint, load_module
+    from cariface.inference.refinement import refine
+    from cariface.model.checkpoint import load_checkpoint, network_from_checkpoint
     from cariface.model.input_spec import InputSpec, recommended_refine
 
-    model = load_module(args.ckpt, map_location="cpu").eval()
-    spec = InputSpec.from_checkpoint(load_checkpoint(args.ckpt))
-    ctx = args.context if args.context is not None else (recommended_refine(model.hparams)["context"] or 1.0)
+    ckpt = load_checkpoint(args.ckpt)
+    model = network_from_checkpoint(ckpt, f"checkpoint {args.ckpt}")
+    spec = InputSpec.from_checkpoint(ckpt)
+    ctx = args.context if args.context is not None else (recommended_refine(ckpt["hyper_parameters"])["context"] or 1.0)
 
-    @torch.no_grad()
     def run(x):
-        return {"landmarks": model.eval_landmarks(x, mesh=False)[1]}
+        return model.infer(x, mesh=False)
 
     print(f"{args.ckpt}: refinement crops masked at {ctx:g} x the predicted landmark box; crop change in % of the side")
     print("| first crop | refinement k+1 vs k | median | 90th pct | max | share < 1 % | share < 0.5 % "
           "| side k+1 / first crop's (median) |")
     print("| ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: |")
     for s in args.scales:
-        real = load_real_set(args.root, int(model.hparams.image_size), float(s))
+        real = load_real_set(args.root, model.image_size, float(s))
         history = []  # the crops after each refinement, (N, 4)
 
         def keep(p, ids, crops):

@@ -53,7 +53,7 @@ def main(argv=None) -> None:
 
     from cariface.assets import load_face_model
     from cariface.geometry import DeformationModel
-    from cariface.space.fitting import fit_meshes
+    from cariface.space.reference_weights import fit_meshes
     from cariface.space.pca import DRPCA
     from cariface.space.reference_set import builtin_reference_set, encode_meshes, reference_set_from_meshes
 

@@ -4,14 +4,14 @@
 it is imported on first use so that ``import cariface`` stays light.
 """
 
-__version__ = "0.1.0"
+from cariface.version import __version__
 
 _FACADE = ("Predictor", "Prediction")
 
 
 def __getattr__(name: str):
     if name in _FACADE:
-        from cariface import api
+        from cariface import api  # the facade loads torch: only when asked for
 
         return getattr(api, name)
     raise AttributeError(f"module 'cariface' has no attribute {name!r}")

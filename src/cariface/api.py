@@ -6,17 +6,16 @@
     out.landmarks, out.vertices_image              # (68, 2) image px, (V, 3) posed mesh in image px
     out.save("results", "face", image)             # NAME.txt / .obj / _canonical.obj / .json / _overlay.jpg
     outs = pred.predict_batch([img1, img2])        # one forward pass per refinement pass for all faces
-    for name, res in pred.predict_folder("pics/", batch_size=8, num_workers=2): ...
+    for name, res, _ in pred.predict_folder("pics/", batch_size=8, num_workers=2): ...
 
-Face finding, per image: given landmarks (crop around them, the training rule), else a
-given box (same rule on the box), else the detector's best box mapped to the expected
-landmark box by the detector's calibration, else the whole image (a pre-cropped face;
-``box_source == "whole_image"``). Then ``refine_passes`` times: re-crop around the
-predicted landmarks and predict again (not for given landmarks; with ``refine_tol``, until
-the crop stops moving); with ``refine_context``
-the refinement crops show only a square of that many times the predicted landmark box,
-the rest painted flat (:mod:`cariface.data.context`), so hair, bodies and backgrounds
-cannot pull the face off its place.
+One picture goes down the pipeline of :mod:`cariface.inference` (docs/architecture.md):
+face box (:func:`~cariface.inference.faces.find_face`: given landmarks, a given box, the
+detector's calibrated box, or the whole picture) -> crop -> network
+(:meth:`cariface.model.network.CariFaceNet.infer`) -> ``refine_passes`` re-crops around the
+predicted landmarks (not for given landmarks; with ``refine_tol``, until the crop stops
+moving; with ``refine_context``, the refinement crops show only a square of that many times
+the predicted landmark box, the rest painted flat) -> the mesh consistency step
+(``mesh_fit``, none by default) -> :class:`~cariface.inference.prediction.Prediction` -> files.
 
 Everything about the input (crop size, crop scale, border, normalisation) comes from
 the checkpoint (:class:`cariface.model.input_spec.InputSpec`). Loading uses
@@ -25,36 +24,26 @@ the checkpoint (:class:`cariface.model.input_spec.InputSpec`). Loading uses
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterator, Sequence
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 import torch
+from torch.utils.data import DataLoader
 
-from cariface import __version__
-from cariface.data.crop import make_crop, square_from_box, square_from_landmarks, uncrop_landmarks, warp_crop
-from cariface.data.formats import IMAGE_SUFFIXES, read_image, to_rgb8
-from cariface.data.inference import refine
-from cariface.data.transforms import to_tensor
+from cariface.version import __version__
 from cariface.detect import make_detector
-from cariface.model.input_spec import InputSpec, check_refine, recommended_refine
-from cariface.prediction import Prediction, posed_in_image
+from cariface.inference.faces import FaceCrop, find_face
+from cariface.inference.folder import FolderImages, image_paths, no_cv_threads, pending, write_folder
+from cariface.inference.images import as_rgb, list_images
+from cariface.inference.passes import MeshFit, run_passes
+from cariface.inference.prediction import MESH_SOURCE_NETWORK, Prediction, prediction_from
+from cariface.model.chunks import faces_per_pass
+from cariface.model.input_spec import InputSpec, check_refine
 
 __all__ = ["Prediction", "Predictor", "list_images"]
-
-
-def _as_rgb(image, name: str = "image") -> np.ndarray:
-    """A path or array -> (H, W, 3) uint8 RGB (grey, RGBA and 16-bit converted)."""
-    if isinstance(image, (str, Path)):
-        return read_image(image)
-    arr = np.asarray(image)
-    if arr.ndim == 3 and arr.shape[2] == 3 and arr.dtype == np.uint8:
-        return arr
-    if arr.ndim == 2 or (arr.ndim == 3 and arr.shape[2] in (1, 2, 4)):
-        if arr.ndim == 3 and arr.shape[2] == 4:  # RGBA array: to_rgb8 expects OpenCV's BGRA order
-            arr = arr[..., [2, 1, 0, 3]]
-        return to_rgb8(arr, name)
-    raise ValueError(f"{name} must be a path or an (H, W[, 1|3|4]) image array, got {arr.shape} {arr.dtype}")
 
 
 def _or_checkpoint(value, recommended, name: str, what: str):
@@ -66,28 +55,12 @@ def _or_checkpoint(value, recommended, name: str, what: str):
     return value
 
 
-def _check_box(box) -> np.ndarray:
-    b = np.asarray(box, dtype=np.float64).reshape(-1)
-    if b.shape != (4,) or not np.isfinite(b).all() or b[2] <= b[0] or b[3] <= b[1]:
-        raise ValueError(f"box must be finite [x_min, y_min, x_max, y_max] with x_max > x_min, got {b}")
-    return b
-
-
-def list_images(folder: str | Path) -> list[Path]:
-    """Image files (``IMAGE_SUFFIXES``) directly in ``folder``, or ``[folder]`` for a single file; sorted."""
-    p = Path(folder).expanduser()
-    if p.is_file():
-        return [p]
-    if not p.is_dir():
-        raise FileNotFoundError(f"input {p} is neither an image file nor a folder")
-    return sorted(f for f in p.iterdir() if f.is_file() and f.suffix.lower() in IMAGE_SUFFIXES)
-
-
 class Predictor:
-    """A trained CariFaceModule wrapped for prediction on whole pictures.
+    """A trained network wrapped for prediction on whole pictures.
 
     Args:
-        model: a CariFaceModule (eval mode is set here).
+        model: a :class:`~cariface.model.network.CariFaceNet` (what :meth:`from_checkpoint` loads) or a
+            module that wraps one as ``net`` (a ``CariFaceModule``); eval mode is set here.
         spec: the input the model was trained on (None: defaults with the model's image size).
         detector: None (no detection: given box / landmarks or the whole image), a name
             ("accurate", "auto", "dlib_hog", "dlib_mmod", "opencv_haar") or an object with ``detect(rgb) -> (N, 5)``
@@ -95,6 +68,9 @@ class Predictor:
         refine_passes: re-crops from the predicted landmarks after the first pass; None: the
             checkpoint's recommendation (``model.predict_refine``; 0 for checkpoints without one:
             a model trained without context masks gets worse with each pass, docs/predict.md).
+        device: where the network runs.
+        checkpoint: path recorded in the JSON output.
+        crop_scale: override the checkpoint's crop side / landmark-box side (None: as trained).
         refine_context: None (refinement crops as they are) or the kept square / the predicted
             landmark box's larger side in refinement passes (e.g. 1.0; the model should have been
             trained with ``augment.context_p`` > 0); "checkpoint": the checkpoint's recommendation.
@@ -102,34 +78,37 @@ class Predictor:
             less than this (:func:`cariface.data.crop.crop_change`, e.g. 0.01: 1 % of the crop side)
             from the second refinement on; "checkpoint": the checkpoint's recommendation.
             ``Prediction.passes`` says how many passes each image had.
-        device: where the network runs.
         network_batch: at most this many faces per forward pass, larger batches go in chunks
-            (:func:`cariface.model.module.eval_chunk`); "auto": 4 on the CPU (where a batch of 32
-            ran 2.5 times slower per face than chunks of 4: its activations leave the caches;
-            docs/benchmarks.md), no limit elsewhere; None: no limit.
-        checkpoint: path recorded in the JSON output.
-        crop_scale: override the checkpoint's crop side / landmark-box side (None: as trained).
+            (:func:`cariface.model.chunks.faces_per_pass`); "auto": a few on the CPU, where a large
+            batch runs slower per face (docs/benchmarks.md), no limit elsewhere; None: no limit.
+        mesh_fit: the mesh consistency step: None (write the network's own mesh) or a callable
+            ``mesh_fit(network, crops (B, 3, S, S), output) -> output`` run once on every picture's
+            last pass (its crops and :class:`~cariface.model.net_output.NetOutput`, mesh included);
+            the mesh, pose, ids and landmarks it returns are written, and ``Prediction.mesh_source``
+            (``NAME.json``) names it by its ``mesh_source`` attribute (default "mesh_fit").
+        recommended: the checkpoint's ``model.predict_refine`` (None: a wrapping module's own
+            hyper-parameters', or no refinement).
     """
 
     def __init__(self, model, spec: InputSpec | None = None, detector=None, refine_passes: int | None = None,
                  device: str | torch.device = "cpu", checkpoint: str | None = None, crop_scale: float | None = None,
                  refine_context: float | str | None = "checkpoint", refine_tol: float | str | None = "checkpoint",
-                 network_batch: int | str | None = "auto"):
-        import dataclasses
-
-        from cariface.model.module import eval_chunk
-
+                 network_batch: int | str | None = "auto", mesh_fit: MeshFit | None = None,
+                 recommended: dict | None = None):
+        net = getattr(model, "net", model)  # a CariFaceModule holds its network as .net
+        if recommended is None and hasattr(model, "hparams"):
+            recommended = dict(model.hparams).get("predict_refine")
         self.device = torch.device(device)
-        self.network_batch = eval_chunk(network_batch, self.device)
-        self.model = model.to(self.device).eval()
-        self.spec = spec or InputSpec(image_size=int(model.hparams.image_size))
+        self.network_batch = faces_per_pass(network_batch, self.device)
+        self.model = net.to(self.device).eval()
+        self.spec = spec or InputSpec(image_size=int(net.image_size))
         if crop_scale is not None:  # e.g. to measure other crops than the training rule
             self.spec = dataclasses.replace(self.spec, crop_scale=float(crop_scale))
-        if int(self.spec.image_size) != int(model.hparams.image_size):
-            raise ValueError(f"input image_size {self.spec.image_size} != the model's {model.hparams.image_size}")
+        if int(self.spec.image_size) != int(net.image_size):
+            raise ValueError(f"input image_size {self.spec.image_size} != the model's {net.image_size}")
         self.spec.check_normalisation()
         self.detector = make_detector(detector)
-        rec = recommended_refine(model.hparams)
+        rec = self.recommended = check_refine(recommended)  # the checkpoint's own refinement, checked
         if refine_passes is None:
             refine_passes = rec["passes"]
         refine_context = _or_checkpoint(refine_context, rec["context"], "refine_context", "a kept-square scale > 0")
@@ -137,106 +116,48 @@ class Predictor:
         chosen = check_refine({"passes": refine_passes, "context": refine_context, "tol": refine_tol}, "refine_")
         self.refine_passes, self.refine_context = chosen["passes"], chosen["context"]
         self.refine_tol = chosen["tol"]
+        if mesh_fit is not None and not callable(mesh_fit):
+            raise ValueError(f"mesh_fit must be None or a callable (network, crops, output) -> output, "
+                             f"got {mesh_fit!r}")
+        self.mesh_fit = mesh_fit
+        self.mesh_source = (MESH_SOURCE_NETWORK if mesh_fit is None
+                            else str(getattr(mesh_fit, "mesh_source", "mesh_fit")))
         self.checkpoint = None if checkpoint is None else str(checkpoint)
         self.image_size = int(self.spec.image_size)
         self.faces = self.model.faces.cpu().numpy()
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu", **kwargs) -> Predictor:
-        """Load a training checkpoint (``weights_only=True``; no dataset, cache or network needed)."""
-        from cariface.model.checkpoint import load_checkpoint, load_module
+        """Load a training checkpoint (``weights_only=True``; no dataset, cache or network connection needed)."""
+        # the network's modules (torchvision, and roma with torch's compiler) cost about as much start-up
+        # as torch itself (docs/benchmarks.md): imported when a checkpoint is loaded, so that
+        # `import cariface.api` stays light
+        from cariface.model.checkpoint import load_checkpoint, network_from_checkpoint
 
-        spec = InputSpec.from_checkpoint(load_checkpoint(path))
-        return cls(load_module(path, map_location=device), spec=spec, device=device, checkpoint=str(path), **kwargs)
+        ckpt = load_checkpoint(path)
+        net = network_from_checkpoint(ckpt, f"checkpoint {path}", device)
+        kwargs.setdefault("recommended", dict(ckpt["hyper_parameters"]).get("predict_refine"))
+        return cls(net, spec=InputSpec.from_checkpoint(ckpt), device=device, checkpoint=str(path), **kwargs)
 
-    # ------------------------------------------------------------------ crops
-    def first_crop(self, rgb: np.ndarray, box=None, landmarks=None) -> tuple[np.ndarray, np.ndarray | None, str, dict]:
-        """Where the first pass looks.
+    # ------------------------------------------------------------------ steps
+    def find_face(self, rgb: np.ndarray, box=None, landmarks=None) -> FaceCrop:
+        """Where the first pass looks in ``rgb`` (H, W, 3) uint8 (:func:`cariface.inference.faces.find_face`)."""
+        return find_face(rgb, self.image_size, self.spec.crop_scale, self.detector, box, landmarks,
+                         self.spec.crop_mode)
 
-        Args:
-            rgb: (H, W, 3) uint8.
-            box: optional (4,) face box px; landmarks: optional (N, 2) rough landmarks px.
-        Returns:
-            (crop (4,) ``[x0, y0, side, scale]``, face box (4,) or None, box source, extra info).
-        """
-        S, k = self.image_size, self.spec.crop_scale
-        h, w = rgb.shape[:2]
-        if landmarks is not None:
-            lm = np.asarray(landmarks, dtype=np.float64)
-            return make_crop(*square_from_landmarks(lm, k), S), np.r_[lm.min(0), lm.max(0)], "landmarks", {}
-        if box is not None:
-            b = _check_box(box)
-            return make_crop(*square_from_box(b, k), S), b, "box", {}
-        if self.detector is not None and self.spec.crop_mode == "landmarks":
-            staged = getattr(self.detector, "detect_staged", None)
-            if staged is not None:  # a chain: the stage that found the face and its own calibration
-                res = staged(rgb)
-                found, stage, calibration = res.boxes, res.stage, res.calibration
-                info = {"detector": self.detector.name, "detections": int(len(found)), "detector_stage": stage,
-                        "detector_stages": res.tried}
-                if getattr(self.detector, "skipped", None):
-                    info["detector_stages_skipped"] = dict(self.detector.skipped)
-            else:
-                found, stage, calibration = self.detector.detect(rgb), self.detector.name, self.detector.calibration
-                info = {"detector": self.detector.name, "detections": int(len(found))}
-            if len(found):
-                det = found[0]
-                lm_box = calibration.landmark_box(det[:4])
-                info["detector_box"] = [float(v) for v in det[:4]]
-                info["detector_score"] = float(det[4])
-                return make_crop(*square_from_box(lm_box, k), S), lm_box, f"detector:{stage}", info
-            return make_crop((w - 1) / 2, (h - 1) / 2, float(max(h, w)), S), None, "whole_image", info
-        return make_crop((w - 1) / 2, (h - 1) / 2, float(max(h, w)), S), None, "whole_image", {}
+    def _finish(self, rgbs: list[np.ndarray], faces: list[FaceCrop], refine_passes: int | None) -> list[Prediction]:
+        r = self.refine_passes if refine_passes is None else int(refine_passes)
+        passes = [1 if f.source == "landmarks" else 1 + max(0, r) for f in faces]
+        res = run_passes(self.model, rgbs, [f.crop for f in faces], passes, self.image_size, self.spec.crop_scale,
+                         self.spec.border, self.refine_context, self.refine_tol, self.network_batch, self.device,
+                         self.mesh_fit)
+        return [prediction_from(res.output, i, res.crops[i], rgb.shape, self.faces, f.box, f.source, res.used[i],
+                                self._info(f, res.used[i]), self.mesh_source)
+                for i, (rgb, f) in enumerate(zip(rgbs, faces))]
 
-    def _crop_tensor(self, rgb: np.ndarray, crop: np.ndarray) -> torch.Tensor:
-        return to_tensor(warp_crop(rgb, crop, self.image_size, self.spec.border))
-
-    # ---------------------------------------------------------------- network
-    @torch.no_grad()
-    def run_network(self, x: torch.Tensor, mesh: bool = True) -> dict[str, torch.Tensor]:
-        """Crops (B, 3, S, S) normalised -> dict(vertices (B, V, 3), pose (B, 6), ids (B, 68), landmarks (B, 68, 2) crop px).
-
-        In chunks of ``network_batch`` faces; every face's numbers are its own, whatever the chunk.
-        ``mesh=False``: when the landmarks do not need the mesh (a landmark head that gives every
-        point), dict(code (B, shape_dim + 6), landmarks) instead; :meth:`with_meshes` decodes it.
-        """
-        # the model's label-free rule (eval_contour, head, flip): the same path as validation, test and evaluate
-        out, lm = self.model.eval_landmarks(x.to(self.device), chunk=self.network_batch, mesh=mesh)
-        if "vertices" not in out:
-            return {"code": out["code"], "landmarks": lm}
-        return {"vertices": out["vertices"], "pose": out["pose"], "ids": out["landmark_ids"], "landmarks": lm}
-
-    @torch.no_grad()
-    def with_meshes(self, net: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        """:meth:`run_network`'s dict with the mesh, pose and ids decoded from ``code`` where ``mesh=False`` left them out."""
-        if "vertices" in net:
-            return net
-        out = self.model.decode_mesh(net["code"].to(self.device), chunk=self.network_batch)
-        return {"vertices": out["vertices"], "pose": out["pose"], "ids": out["landmark_ids"], "landmarks": net["landmarks"]}
-
-    def _predict_crops(self, images: Sequence[np.ndarray], crops: list[np.ndarray], passes: Sequence[int]):
-        """Run the first pass and the refinement passes for many images at once.
-
-        Only each image's last pass needs a mesh. A pass does not know it is the last until the
-        next crop has been compared with its own (``refine_tol``), so the passes keep their codes
-        and the meshes of the last ones are decoded at the end (for a model whose landmarks need
-        the mesh, every pass has one anyway).
-
-        Returns (crops, network outputs, passes each image had)."""
-        crops = [np.asarray(c, dtype=np.float64) for c in crops]
-        x = torch.stack([self._crop_tensor(im, c) for im, c in zip(images, crops)])
-        net = self.run_network(x, mesh=False)
-        crops, net, used = refine(images, crops, net, passes, lambda c: self.run_network(c, mesh=False),
-                                  self.image_size, self.spec.crop_scale, self.spec.border, self.refine_context,
-                                  self.refine_tol)
-        return crops, self.with_meshes(net), used
-
-    def _assemble(self, rgb, crop, net, i, box, source, info, passes) -> Prediction:
-        lm_crop = net["landmarks"][i].double().cpu().numpy()
-        verts = net["vertices"][i].double().cpu().numpy()
-        pose = net["pose"][i].double().cpu().numpy()
-        ids = net["ids"][i].cpu().numpy().astype(np.int64)
-        extra = dict(info)
+    def _info(self, face: FaceCrop, passes: int) -> dict:
+        """The plain facts a prediction's JSON carries beside its geometry."""
+        extra = dict(face.info)
         if self.checkpoint:
             extra["checkpoint"] = self.checkpoint
         extra["input"] = self.spec.to_dict()
@@ -245,16 +166,7 @@ class Predictor:
         if self.refine_tol is not None and self.refine_passes > 0:
             extra["refine_tol"] = self.refine_tol
         extra["cariface_version"] = __version__
-        return Prediction(
-            landmarks=uncrop_landmarks(lm_crop, crop), vertices=verts, pose=pose, crop=np.asarray(crop, float),
-            landmarks_crop=lm_crop, faces=self.faces, landmark_ids=ids,
-            vertices_image=posed_in_image(verts, pose, crop), box=box, box_source=source,
-            image_shape=tuple(int(s) for s in rgb.shape[:2]), passes=int(passes), info=extra,
-        )
-
-    def _passes(self, source: str, refine_passes: int | None) -> int:
-        r = self.refine_passes if refine_passes is None else int(refine_passes)
-        return 1 if source == "landmarks" else 1 + max(0, r)
+        return extra
 
     # ------------------------------------------------------------------ public
     def predict(self, image, box=None, landmarks: np.ndarray | None = None,
@@ -267,7 +179,7 @@ class Predictor:
             landmarks: optional rough (N, 2) landmarks px to crop around (no refinement).
             refine_passes: override the predictor's setting for this call.
         Returns:
-            :class:`~cariface.prediction.Prediction`.
+            :class:`~cariface.inference.prediction.Prediction`.
         """
         return self.predict_batch([image], None if box is None else [box],
                                   None if landmarks is None else [landmarks], refine_passes)[0]
@@ -283,7 +195,7 @@ class Predictor:
         Returns:
             list of :class:`Prediction`, in order.
         """
-        rgbs = [_as_rgb(im, f"images[{i}]") for i, im in enumerate(images)]
+        rgbs = [as_rgb(im, f"images[{i}]") for i, im in enumerate(images)]
         if not rgbs:
             return []
         n = len(rgbs)
@@ -291,14 +203,8 @@ class Predictor:
         landmarks = [None] * n if landmarks is None else list(landmarks)
         if len(boxes) != n or len(landmarks) != n:
             raise ValueError(f"got {n} images, {len(boxes)} boxes and {len(landmarks)} landmark sets")
-        firsts = [self.first_crop(im, b, lm) for im, b, lm in zip(rgbs, boxes, landmarks)]
-        return self._finish(rgbs, firsts, refine_passes)
-
-    def _finish(self, rgbs, firsts, refine_passes) -> list[Prediction]:
-        passes = [self._passes(f[2], refine_passes) for f in firsts]
-        crops, net, used = self._predict_crops(rgbs, [f[0] for f in firsts], passes)
-        return [self._assemble(rgb, crops[i], net, i, f[1], f[2], f[3], used[i])
-                for i, (rgb, f) in enumerate(zip(rgbs, firsts))]
+        return self._finish(rgbs, [self.find_face(im, b, lm) for im, b, lm in zip(rgbs, boxes, landmarks)],
+                            refine_passes)
 
     def predict_folder(self, folder: str | Path | Sequence[Path], batch_size: int = 8, num_workers: int = 0,
                        refine_passes: int | None = None, keep_images: bool = False
@@ -315,11 +221,11 @@ class Predictor:
             (path, prediction, image or None) per readable image, and (path, None, reason) for an
             image that could not be read.
         """
-        from torch.utils.data import DataLoader
-
-        paths = list(folder) if isinstance(folder, (list, tuple)) else list_images(folder)
-        loader = DataLoader(_FolderSet(paths, self), batch_size=max(1, int(batch_size)), num_workers=int(num_workers),
-                            collate_fn=list, worker_init_fn=_no_cv_threads if num_workers else None)
+        find = partial(find_face, image_size=self.image_size, crop_scale=self.spec.crop_scale, detector=self.detector,
+                       crop_mode=self.spec.crop_mode)
+        loader = DataLoader(FolderImages(image_paths(folder), find), batch_size=max(1, int(batch_size)),
+                            num_workers=int(num_workers), collate_fn=list,
+                            worker_init_fn=no_cv_threads if num_workers else None)
         for items in loader:
             good = [it for it in items if it["error"] is None]
             for it in items:
@@ -327,7 +233,7 @@ class Predictor:
                     yield it["path"], None, it["error"]
             if not good:
                 continue
-            preds = self._finish([it["rgb"] for it in good], [it["first"] for it in good], refine_passes)
+            preds = self._finish([it["rgb"] for it in good], [it["face"] for it in good], refine_passes)
             for it, p in zip(good, preds):
                 yield it["path"], p, (it["rgb"] if keep_images else None)
 
@@ -347,68 +253,10 @@ class Predictor:
             batch_size, num_workers, refine_passes: as :meth:`predict_folder`.
             progress: show a progress bar.
         Returns:
-            summary dict: ``images``, ``done``, ``already_done``, ``skipped`` ({name: reason}),
-            ``face_not_found`` (names predicted on the whole image), ``found_by`` ({box source, e.g.
-            ``detector:dlib_hog_retry`` or ``whole_image``: names} of this run's images), written to
+            summary dict (:func:`cariface.inference.folder.write_folder`), also written to
             ``out/summary.json``.
         """
-        import json
-
-        from tqdm import tqdm
-
-        from cariface.utils.files import atomic_write_text
-
-        out = Path(out)
-        paths = list(source) if isinstance(source, (list, tuple)) else list_images(source)
-        names = [p.stem for p in paths]
-        dup = sorted({n for n in names if names.count(n) > 1})
-        if dup:
-            raise ValueError(f"input images share file stems {dup[:5]}; outputs NAME.* would collide")
-        todo = [p for p in paths if redo or not (out / f"{p.stem}.json").is_file()]
-        summary = {"images": len(paths), "done": 0, "already_done": len(paths) - len(todo), "skipped": {},
-                   "face_not_found": [], "found_by": {}}
-        bar = tqdm(total=len(todo), unit="image", desc="predict", disable=not progress)
-        for path, pred, extra in self.predict_folder(todo, batch_size, num_workers, refine_passes,
-                                                     keep_images=overlay):
-            bar.update(1)
-            if pred is None:
-                summary["skipped"][path.name] = str(extra)
-                continue
-            try:
-                pred.save(out, path.stem, extra if overlay else None)
-            except (ValueError, OSError) as err:
-                summary["skipped"][path.name] = f"{type(err).__name__}: {err}"
-                continue
-            summary["done"] += 1
-            if not pred.face_found:
-                summary["face_not_found"].append(path.name)
-            summary["found_by"].setdefault(pred.box_source, []).append(path.name)
-        bar.close()
-        atomic_write_text(out / "summary.json", json.dumps(summary, indent=1))
-        return summary
-
-
-def _no_cv_threads(_: int) -> None:
-    import cv2
-
-    cv2.setNumThreads(0)  # workers already run in parallel; OpenCV's pool would oversubscribe
-
-
-class _FolderSet(torch.utils.data.Dataset):
-    """Decode + find the face for one file; errors are returned, not raised, so one bad file skips only itself."""
-
-    def __init__(self, paths: list[Path], predictor: Predictor):
-        self.paths = [Path(p) for p in paths]
-        self.predictor = predictor
-
-    def __len__(self) -> int:
-        return len(self.paths)
-
-    def __getitem__(self, i: int) -> dict:
-        path = self.paths[i]
-        try:
-            rgb = read_image(path)
-            first = self.predictor.first_crop(rgb)
-        except (ValueError, OSError) as err:  # BadSampleError is a ValueError
-            return {"path": path, "rgb": None, "first": None, "error": f"{type(err).__name__}: {err}"}
-        return {"path": path, "rgb": rgb, "first": first, "error": None}
+        paths = image_paths(source)
+        todo = pending(paths, out, redo)
+        results = self.predict_folder(todo, batch_size, num_workers, refine_passes, keep_images=overlay)
+        return write_folder(results, out, len(paths), len(todo), overlay, progress)

@@ -4,17 +4,25 @@ Writes the same outputs as a training run's test (metrics.json with the
 mean-shape baseline, test_per_image.csv, ced.png, test_grid.png) into its own
 run directory. ``model.silhouette_update=true|false`` and
 ``metrics.auc_threshold`` / ``metrics.failure_threshold`` override the
-checkpoint's settings.
+checkpoint's settings. When the data folder has reference meshes (``alive/``; or
+``callbacks.test_report.mesh_reference=DIR``), the test meshes are scored against them too
+(``test/mesh_*``, ``test_mesh_per_image.csv``; docs/metrics.md).
 """
 
 from __future__ import annotations
 
+import inspect
 import logging
 
 import hydra
 import lightning as L
+from hydra.utils import get_class, instantiate
 from omegaconf import DictConfig
 
+from cariface.eval.report import run_summary
+from cariface.model.checkpoint import load_checkpoint
+from cariface.model.input_spec import InputSpec
+from cariface.model.module_classes import load_module
 from cariface.utils.checkpoint_io import AtomicCheckpointIO
 from cariface.utils.run import instantiate_list, task_wrapper
 
@@ -23,12 +31,8 @@ log = logging.getLogger("cariface.evaluate")
 
 @task_wrapper
 def evaluate(cfg: DictConfig, objects: dict | None = None) -> tuple[dict, dict]:
-    """Test ``cfg.ckpt_path`` on ``cfg.data``. Returns (metrics, objects)."""
-    from hydra.utils import instantiate
-
-    from cariface.eval.report import run_summary
-    from cariface.model.checkpoint import load_module
-
+    """Test ``cfg.ckpt_path`` on ``cfg.data`` (the module's test step: the network's one inference call).
+    Returns (metrics, objects)."""
     objects = objects if objects is not None else {}
     if cfg.get("seed") is not None:
         L.seed_everything(int(cfg.seed), workers=True)
@@ -53,6 +57,10 @@ def evaluate(cfg: DictConfig, objects: dict | None = None) -> tuple[dict, dict]:
         if getattr(cb, "metrics", None):
             metrics.update(cb.metrics)
     print(run_summary(metrics, cfg.paths.output_dir), flush=True)
+    from cariface.eval.real_mesh import summary_line
+
+    if (line := summary_line(metrics)) is not None:  # the tested folder had reference meshes (alive/)
+        print(line, flush=True)
     return metrics, objects
 
 
@@ -64,13 +72,6 @@ def checkpoint_data_overrides(ckpt_path, model, data_cfg) -> dict:
     settings the configured data class accepts are passed (test data modules
     take fewer).
     """
-    import inspect
-
-    from hydra.utils import get_class
-
-    from cariface.model.input_spec import InputSpec
-    from cariface.model.checkpoint import load_checkpoint
-
     spec = InputSpec.from_checkpoint(load_checkpoint(ckpt_path))
     spec.check_normalisation()
     wanted = spec.data_overrides()

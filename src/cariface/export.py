@@ -19,6 +19,11 @@ import numpy as np
 import torch
 from omegaconf import DictConfig
 
+from cariface.model.checkpoint import load_checkpoint, load_network, network_from_checkpoint
+from cariface.model.input_spec import INPUT_KEY, InputSpec
+from cariface.model.landmark_graph import LandmarkGraph
+from cariface.utils.files import atomic_path
+
 log = logging.getLogger("cariface.export")
 
 
@@ -33,23 +38,19 @@ def export_onnx(ckpt_path: str | Path, out: str | Path, opset: int = 17, dtype: 
         out: the .onnx file.
         opset: ONNX operator set.
         dtype: of the constant solve rows and their product, "float32" or "float64".
-            ONNX Runtime has no fast double matrix product: at batch 1 the float64 product
-            took about three quarters of the graph's time (docs/benchmarks.md), and float32
-            keeps the sub-mesh within about 1e-5 crop px of it.
+            ONNX Runtime has no fast double matrix product, so the float64 product takes most
+            of the graph's time, while float32 moves the sub-mesh by float round-off only
+            (figures: docs/benchmarks.md).
     Returns:
         the path written.
     """
     if dtype not in ROW_DTYPES:
         raise ValueError(f"dtype must be one of {sorted(ROW_DTYPES)}, got {dtype!r}")
-    import onnx
+    import onnx  # optional: the export extra
 
-    from cariface.model.input_spec import INPUT_KEY, InputSpec
-    from cariface.model.landmark_graph import LandmarkGraph
-    from cariface.model.checkpoint import load_checkpoint, load_module
-    from cariface.utils.files import atomic_path
-
-    spec = InputSpec.from_checkpoint(load_checkpoint(ckpt_path))
-    graph = LandmarkGraph(load_module(ckpt_path), ROW_DTYPES[dtype]).eval()
+    ckpt = load_checkpoint(ckpt_path)
+    spec = InputSpec.from_checkpoint(ckpt)
+    graph = LandmarkGraph(network_from_checkpoint(ckpt, f"checkpoint {ckpt_path}"), ROW_DTYPES[dtype]).eval()
     x = torch.zeros(2, 3, spec.image_size, spec.image_size)
     with atomic_path(out) as tmp, torch.no_grad():
         torch.onnx.export(graph, (x,), str(tmp), input_names=["image"], output_names=["landmarks", "pose", "ids"],
@@ -73,9 +74,7 @@ class OnnxLandmarks:
     """
 
     def __init__(self, path: str | Path, threads: int = 0):
-        import onnxruntime as ort
-
-        from cariface.model.input_spec import INPUT_KEY, InputSpec
+        import onnxruntime as ort  # optional: the export extra
 
         p = Path(path)
         if not p.is_file():
@@ -100,9 +99,7 @@ class OnnxLandmarks:
 
 def max_landmark_difference(ckpt_path: str | Path, onnx_path: str | Path, x: torch.Tensor) -> float:
     """Largest |landmark| difference (crop px) between ONNX Runtime and the torch Predictor path on crops ``x``."""
-    from cariface.api import Predictor
-
-    ref = Predictor.from_checkpoint(ckpt_path).run_network(x)["landmarks"].double().numpy()
+    ref = load_network(ckpt_path).infer(x).landmarks.double().numpy()
     return float(np.abs(OnnxLandmarks(onnx_path)(x)["landmarks"] - ref).max())
 
 

@@ -1,7 +1,7 @@
 """``python -m cariface.predict ckpt_path=CKPT input=IMAGE_OR_FOLDER out=DIR``: files from pictures.
 
 Thin Hydra main over :meth:`cariface.api.Predictor.save_folder` (see
-``conf/predict.yaml`` for the settings and :mod:`cariface.prediction` for the
+``conf/predict.yaml`` for the settings and :mod:`cariface.inference.prediction` for the
 files). Exits with status 1 when no image could be processed.
 """
 
@@ -14,14 +14,14 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
+from cariface.api import Predictor, list_images
+from cariface.data.formats import read_image, read_landmarks
+
 log = logging.getLogger("cariface.predict")
 
 
 def run(cfg: DictConfig) -> dict:
     """Predict ``cfg.input`` into ``cfg.out``; returns the summary dict."""
-    from cariface.api import Predictor, list_images
-    from cariface.data.formats import read_image, read_landmarks
-
     passes = cfg.get("refine_passes")
     pred = Predictor.from_checkpoint(cfg.ckpt_path, device=cfg.get("device", "cpu"), detector=cfg.get("detector"),
                                      refine_passes=None if passes is None else int(passes),

@@ -10,6 +10,9 @@ step, ``sbatch``, is a stand-in placed first on PATH that submits nothing (as is
 rendered script and each job's overrides; the files stay in ``--out`` (default: a
 temporary folder). On the cluster, the same command line with ``python -m
 cariface.train -m launcher=slurm`` submits for real (docs/training.md).
+
+Not a Hydra app itself: its arguments are ``python -m cariface.train -m`` overrides, handed
+over as they are to that multirun (which composes them); only ``--out`` is its own.
 """
 
 from __future__ import annotations
@@ -71,7 +74,7 @@ def render(overrides: list[str], out: str | os.PathLike, timeout: float = 600.0)
     scripts = sorted(folder.glob(".submission_file_*.sh")) if folder.is_dir() else []
     if not scripts or "not submitted" not in res.stderr:
         raise RuntimeError(f"the multirun rendered no submission (exit {res.returncode}):\n{res.stderr[-4000:]}")
-    from submitit.core.utils import DelayedSubmission
+    from submitit.core.utils import DelayedSubmission  # optional: the slurm extra (hydra-submitit-launcher)
 
     jobs = []
     for pkl in sorted(folder.glob("*.pkl")):

@@ -5,9 +5,11 @@
     python -m cariface.train -m '+experiment=glob(ablation_*)'
     python -m cariface.train -m data.use_augmented=true,false model.pca_init=true,false model.silhouette_update=true,false
     python -m cariface.train hydra.run.dir=outputs/myrun resume=auto      # resume a killed run
+    python -m cariface.train -m '+experiment=glob(table2_*)' hydra.sweep.dir=outputs/multiruns/table2
+        # run again as is to continue it: finished jobs are skipped, the others resume
 
-Each run directory holds .hydra/ (resolved config), checkpoints/, metrics.json,
-test_per_image.csv, ced.png, test_grid.png and the logger folders. docs/training.md
+Each run directory holds .hydra/ (resolved config), job.json (finished or not), checkpoints/,
+metrics.json, test_per_image.csv, ced.png, test_grid.png and the logger folders. docs/training.md
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from cariface.eval.report import run_summary
 from cariface.utils.checkpoint_io import AtomicCheckpointIO
+from cariface.utils.job_state import JobRecorder, current_job, plan_job
 from cariface.utils.run import instantiate_list, resume_checkpoint, task_wrapper
 
 log = logging.getLogger("cariface.train")
@@ -51,7 +54,7 @@ def build_model(model_cfg: DictConfig, template=None):
     config node; the optimizer node stays a plain dict that the module
     instantiates itself (so the hyper-parameters remain plain types).
     """
-    from cariface.utils.targets import module_class
+    from cariface.model.module_classes import module_class
 
     kwargs = OmegaConf.to_container(model_cfg, resolve=True)
     cls = module_class(kwargs.pop("_target_"))
@@ -60,12 +63,49 @@ def build_model(model_cfg: DictConfig, template=None):
 
 @task_wrapper
 def train(cfg: DictConfig, objects: dict | None = None) -> tuple[dict, dict]:
-    """Fit, then test the ``test_ckpt`` checkpoint (best on validation, or last). Returns (metrics, objects)."""
+    """Fit, then test the ``test_ckpt`` checkpoint (best on validation, or last). Returns (metrics, objects).
+
+    A job started again in its folder (a multirun rerun; a single run with ``resume=auto``)
+    goes by the folder's ``job.json`` (:mod:`cariface.utils.job_state`): a finished job is
+    skipped (nothing is built or written; its ``metrics.json`` figures are returned), any
+    other resumes from ``checkpoints/last.ckpt``.
+    """
+    objects = objects if objects is not None else {}
+    out = cfg.paths.output_dir
+    overrides, multirun = current_job()
+    plan = plan_job(out, overrides, cfg.get("resume"), multirun)
+    if plan.reason:
+        log.info("%s", plan.reason)
+    if plan.skip:
+        metrics = _finished_metrics(out)
+        print(run_summary(metrics, out), flush=True)
+        return metrics, objects
+    # a missing, truncated or unsafe checkpoint is reported before any data is generated
+    ckpt_path = resume_checkpoint(cfg.get("ckpt_path"), plan.resume, out)
+    with JobRecorder(out, overrides) as job:
+        metrics, trainer = _fit_and_test(cfg, ckpt_path, objects)
+        if not trainer.interrupted and not trainer.fast_dev_run:
+            job.finish(global_step=int(trainer.global_step))
+    print(run_summary(metrics, out), flush=True)
+    return metrics, objects
+
+
+def _finished_metrics(run_dir: str) -> dict:
+    from pathlib import Path
+
+    from cariface.eval.report import read_metrics_json
+
+    path = Path(run_dir) / "metrics.json"
+    return read_metrics_json(path) if path.is_file() else {}  # no file: the job ran with test=false
+
+
+def _fit_and_test(cfg: DictConfig, ckpt_path: str | None, objects: dict):
+    """Build data, model, callbacks and trainer (into ``objects``), fit from ``ckpt_path``, then test.
+
+    Returns (metrics, trainer).
+    """
     from hydra.utils import instantiate
 
-    objects = objects if objects is not None else {}
-    # a missing, truncated or unsafe checkpoint is reported before any data is generated
-    ckpt_path = resume_checkpoint(cfg.get("ckpt_path"), cfg.get("resume"), cfg.paths.output_dir)
     if cfg.get("seed") is not None:
         L.seed_everything(int(cfg.seed), workers=True)
     datamodule = instantiate(cfg.data)
@@ -86,6 +126,7 @@ def train(cfg: DictConfig, objects: dict | None = None) -> tuple[dict, dict]:
             log.warning("could not log hyper-parameters to %s: %s", type(lg).__name__, exc)
 
     if cfg.get("train", True):
+        # resumed at its last step (killed in its test), fit returns at once and the test follows
         trainer.fit(model, datamodule=datamodule, ckpt_path=ckpt_path)
         if not trainer.interrupted and not trainer.fast_dev_run:
             # the last step's checkpoint (the periodic one may lag behind by up to N steps)
@@ -102,9 +143,7 @@ def train(cfg: DictConfig, objects: dict | None = None) -> tuple[dict, dict]:
         for cb in callbacks:
             if getattr(cb, "metrics", None):
                 test_metrics.update(cb.metrics)
-    metrics = {**train_metrics, **test_metrics}
-    print(run_summary(metrics, cfg.paths.output_dir), flush=True)
-    return metrics, objects
+    return {**train_metrics, **test_metrics}, trainer
 
 
 def test_checkpoint(cfg: DictConfig, callbacks: list) -> str | None:

@@ -31,6 +31,8 @@ def test_onnx_landmarks_match_torch(tiny_ckpt, tmp_path, head, arch):
     pytest.importorskip("onnxruntime")
     from cariface import Predictor
     from cariface.export import OnnxLandmarks, export_onnx
+    from cariface.inference.faces import crop_tensor
+    from cariface.inference.images import as_rgb
     from tests.conftest import shared_dir
 
     if head:  # the heat-map head's points and the test-time flip go through the graph too
@@ -46,16 +48,16 @@ def test_onnx_landmarks_match_torch(tiny_ckpt, tmp_path, head, arch):
     images = [face_picture(seed=s) for s in range(3)]
     ref = sorted((shared_dir() / "reference/caricature_data_dev").glob("*.jpg"))[:4]
     images += [str(p) for p in ref]  # the real caricatures when ../shared is there
-    x = torch.stack([pred._crop_tensor(im, pred.first_crop(im)[0]) for im in map(_rgb, images)])
-    torch_out = pred.run_network(x)
+    x = torch.stack([crop_tensor(im, pred.find_face(im).crop, pred.image_size) for im in map(as_rgb, images)])
+    torch_out = pred.model.infer(x, chunk=pred.network_batch)
     onnx_out = ort(x)
     assert onnx_out["landmarks"].shape == (len(images), 68, 2)
-    np.testing.assert_array_equal(onnx_out["ids"], torch_out["ids"].numpy())
-    assert np.abs(onnx_out["landmarks"] - torch_out["landmarks"].numpy()).max() < 1e-3  # crop px
-    np.testing.assert_allclose(onnx_out["pose"], torch_out["pose"].numpy(), atol=1e-4)
+    np.testing.assert_array_equal(onnx_out["ids"], torch_out.landmark_ids.numpy())
+    assert np.abs(onnx_out["landmarks"] - torch_out.landmarks.numpy()).max() < 1e-3  # crop px
+    np.testing.assert_allclose(onnx_out["pose"], torch_out.pose.numpy(), atol=1e-4)
     one = ort(x[:1])  # one face: the graph's other branch of the decoder (its active rows only)
-    np.testing.assert_array_equal(one["ids"], torch_out["ids"][:1].numpy())
-    assert np.abs(one["landmarks"] - torch_out["landmarks"][:1].numpy()).max() < 1e-3
+    np.testing.assert_array_equal(one["ids"], torch_out.landmark_ids[:1].numpy())
+    assert np.abs(one["landmarks"] - torch_out.landmarks[:1].numpy()).max() < 1e-3
     # the decoder's folded matrix is stored once, though both branches of its batch If read it
     rows = pred.model.decoder._folded()[0].shape
     assert _tensor_shapes(path).count(list(rows)) == 1
@@ -82,12 +84,6 @@ def _tensor_shapes(path) -> list[list[int]]:
 
     walk(onnx.load(str(path)).graph)
     return shapes
-
-
-def _rgb(im):
-    from cariface.api import _as_rgb
-
-    return _as_rgb(im)
 
 
 def test_padded_rows_by_hand():

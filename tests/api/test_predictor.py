@@ -21,7 +21,7 @@ def predictor(tiny_ckpt):
 
 
 def test_posed_in_image_follows_camera_and_crop():
-    from cariface.prediction import posed_in_image
+    from cariface.inference.prediction import posed_in_image
 
     # s = 2, no rotation, t = (10, 20) crop px; crop origin (5, 7), 0.5 crop px per image px
     v = np.array([[1.0, 1.0, 1.0], [0.0, 0.0, 0.0]])
@@ -110,15 +110,17 @@ def test_network_batch_chunks_give_each_face_its_own_numbers(tiny_ckpt):
     for bad in (0, -2, 2.5, "four", True):
         with pytest.raises(ValueError, match="network_batch"):
             Predictor.from_checkpoint(tiny_ckpt, network_batch=bad)
-    from cariface.model.module import eval_chunk
+    from cariface.model.chunks import faces_per_pass
 
-    assert eval_chunk("auto", "cuda") is None and eval_chunk("auto", "cpu") == 4 and eval_chunk(7.0, "cpu") == 7
+    assert faces_per_pass("auto", "cuda") is None and faces_per_pass("auto", "cpu") == 4
+    assert faces_per_pass(7.0, "cpu") == 7
 
 
 def test_head_model_decodes_only_each_images_last_pass(tmp_path):
     """A head that gives every point: refinement passes skip the mesh and the last pass's is decoded at the
     end. Each prediction's mesh, pose, ids and landmarks are those of a full pass on its last crop."""
     from cariface import Predictor
+    from cariface.inference.faces import crop_tensor
 
     from .conftest import IMAGE_SIZE, tiny_checkpoint
 
@@ -131,15 +133,15 @@ def test_head_model_decodes_only_each_images_last_pass(tmp_path):
     preds = rec.predict_batch(images, boxes=[(30, 20, 100, 90)] * 3)
     assert all(p.passes > 1 for p in preds)
     for img, p in zip(images, preds):
-        full = rec.run_network(rec._crop_tensor(img, p.crop)[None])  # the last crop, mesh included
-        np.testing.assert_allclose(p.landmarks_crop, full["landmarks"][0].double().numpy(), atol=1e-4)
-        np.testing.assert_allclose(p.vertices, full["vertices"][0].double().numpy(), atol=1e-5)
-        np.testing.assert_allclose(p.pose, full["pose"][0].double().numpy(), atol=1e-5)
-        np.testing.assert_array_equal(p.landmark_ids, full["ids"][0].numpy())
-    x0 = rec._crop_tensor(images[0], preds[0].crop)[None]
-    quick = rec.run_network(x0, mesh=False)
-    assert set(quick) == {"code", "landmarks"}
-    np.testing.assert_allclose(rec.with_meshes(quick)["vertices"].numpy(), rec.run_network(x0)["vertices"].numpy(),
+        full = rec.model.infer(crop_tensor(img, p.crop, IMAGE_SIZE)[None])  # the last crop, mesh included
+        np.testing.assert_allclose(p.landmarks_crop, full.landmarks[0].double().numpy(), atol=1e-4)
+        np.testing.assert_allclose(p.vertices, full.vertices[0].double().numpy(), atol=1e-5)
+        np.testing.assert_allclose(p.pose, full.pose[0].double().numpy(), atol=1e-5)
+        np.testing.assert_array_equal(p.landmark_ids, full.landmark_ids[0].numpy())
+    x0 = crop_tensor(images[0], preds[0].crop, IMAGE_SIZE)[None]
+    quick = rec.model.infer(x0, mesh=False)
+    assert {k for k, v in quick._asdict().items() if v is not None} == {"code", "landmarks"}
+    np.testing.assert_allclose(rec.model.infer(quick).vertices.numpy(), rec.model.infer(x0).vertices.numpy(),
                                atol=1e-5)
 
 
@@ -234,7 +236,7 @@ def test_top_level_import():
 def test_refinement_with_context_paints_outside_the_predicted_face(predictor, tiny_ckpt):
     from cariface import Predictor
     from cariface.data.crop import crop_landmarks
-    from cariface.data.inference import refinement_crop
+    from cariface.inference.refinement import refinement_crop
 
     img = face_picture(100, 140, seed=1)
     box = np.array([30.0, 20.0, 100.0, 90.0])

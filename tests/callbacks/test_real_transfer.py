@@ -12,9 +12,10 @@ import pytest
 from tests.train.conftest import TOY_OVERRIDES, compose_cfg, use_toy_data
 
 
-def _real_folder(root, n: int = 3):
-    """Caricature-Data layout: N.jpg of odd sizes and N.txt of 68 'x y' lines."""
-    from cariface.utils.testing import _layout68
+def _real_folder(root, n: int = 3, references: int = 0):
+    """Caricature-Data layout: N.jpg of odd sizes and N.txt of 68 'x y' lines; with ``references``, an
+    ``alive/`` folder with reference meshes for the first that many: the tiny template under a similarity."""
+    from cariface.utils.testing import _layout68, tiny_template
 
     root.mkdir()
     rng = np.random.default_rng(0)
@@ -25,6 +26,15 @@ def _real_folder(root, n: int = 3):
         lm = base * np.array([80.0 + 10 * i, -(80.0 + 10 * i)]) + [w / 2, h / 2]  # y down
         cv2.imwrite(str(root / f"{i + 1}.jpg"), img)
         np.savetxt(root / f"{i + 1}.txt", lm, fmt="%.3f")
+    if references:
+        from scipy.spatial.transform import Rotation
+
+        from tests.eval.test_mesh3d import write_reference_folder
+
+        tpl = tiny_template()
+        meshes = {str(i + 1): (1.5 + i) * tpl.vertices @ Rotation.from_rotvec([0.1 * i, 0.3, 0]).as_matrix().T + i
+                  for i in range(references)}
+        write_reference_folder(root / "alive", tpl, meshes)
     return root
 
 
@@ -32,7 +42,7 @@ def test_real_transfer_logs_real_figures_and_the_scale_sweep(tmp_path):
     from cariface.callbacks.real_transfer import RealTransfer
     from cariface.train import train
 
-    folder = _real_folder(tmp_path / "real")
+    folder = _real_folder(tmp_path / "real", references=2)
     out = tmp_path / "run"
     cfg = compose_cfg([*TOY_OVERRIDES, "trainer.max_steps=2", "trainer.val_check_interval=1",
                        f"callbacks.real_transfer.folder={folder}", "callbacks.real_transfer.test_scales=[1.0,1.4]",
@@ -43,12 +53,23 @@ def test_real_transfer_logs_real_figures_and_the_scale_sweep(tmp_path):
     for key in ("real/nme_iod", "real/nme_contour", "real/nme_mouth", "real/bias_contour_y", "real/fr_nme_iod@0.1"):
         assert key in cb.metrics and math.isfinite(cb.metrics[key]), key
     assert cb.metrics["real/num_images"] == 3
+    # the meshes against alive/ (2 of the 3 pictures have a reference): the references are the template
+    # itself under similarities, so the mean-shape baseline scores 0 and our untrained meshes cannot be closer
+    assert (cb.metrics["real/mesh_num_images"], cb.metrics["real/mesh_num_skipped"]) == (2, 1)
+    assert cb.metrics["real/mesh_lm3d_mean_shape"] == pytest.approx(0, abs=1e-6)
+    assert cb.metrics["real/mesh_surface_mean_shape"] == pytest.approx(0, abs=1e-6)
+    assert cb.metrics["real/mesh_lm3d"] > 0 and cb.metrics["real/mesh_surface"] > 0  # 2 steps: near the template
+    assert cb.metrics["real/mesh_closer_than_mean"] == 0
+    assert [r.name for r in cb.mesh_rows] == ["1.jpg", "2.jpg"]
     saved = json.loads((out / "metrics.json").read_text())
     # the checkpoint choice still watches the synthetic validation
     ckpt = next(c for c in objects["trainer"].callbacks if getattr(c, "monitor", None))
     assert ckpt.monitor == "val/nme_iod"
     for s in ("1", "1.4"):
         assert math.isfinite(saved[f"real_test/s{s}/nme_iod"])
+        assert math.isfinite(saved[f"real_test/s{s}/mesh_lm3d"]) and saved[f"real_test/s{s}/mesh_num_images"] == 2
+    assert not any(k.startswith("real_test/refined/") and "/mesh_" in k for k in saved)
+    assert not any(k.startswith("test/mesh_") for k in saved)  # the synthetic test split has no references
     spread = abs(saved["real_test/s1/nme_iod"] - saved["real_test/s1.4/nme_iod"])
     assert saved["real_test/scale_spread"] == pytest.approx(spread)
     assert {"test/nme_contour", "test/bias_share"} <= set(saved)
@@ -165,3 +186,81 @@ def test_transfer_scoring_with_a_tolerance_matches_the_predictor(tmp_path):
     every = score_checkpoint(ckpt, folder, refine_passes=4, **kw)["pred"][1.2]
     np.testing.assert_allclose(huge, once)
     assert np.abs(every - once).max() > 1e-4
+
+
+def test_evaluate_scores_the_meshes_of_a_folder_with_references(tmp_path):
+    """cariface.evaluate on a Caricature-Data folder with alive/: test/mesh_* in metrics.json and a per-image CSV;
+    mesh_reference names another folder instead."""
+    import csv
+
+    from cariface.evaluate import evaluate
+    from tests.api.conftest import tiny_checkpoint
+    from tests.train.conftest import compose_cfg
+
+    ckpt = tiny_checkpoint(tmp_path / "t.ckpt", steps=1)
+    folder = _real_folder(tmp_path / "real", 3, references=2)
+    base = [f"ckpt_path={ckpt}", "data=caricature_data", f"data.root={folder}", "data.test_fraction=0.99",
+            "data.num_workers=0", "data.batch_size=2", "trainer.accelerator=cpu", "logger=none",
+            "trainer.enable_progress_bar=false", "callbacks.test_report.grid_images=0"]
+    metrics, _ = evaluate(compose_cfg(base, tmp_path / "eval", config_name="evaluate"))
+    n_test = int(metrics["test/num_images"])
+    assert metrics["test/mesh_num_images"] + metrics["test/mesh_num_skipped"] == n_test
+    assert metrics["test/mesh_num_images"] >= 1 and metrics["test/mesh_lm3d_mean_shape"] == pytest.approx(0, abs=1e-6)
+    assert metrics["test/mesh_lm3d"] > 0 and metrics["test/mesh_closer_than_mean"] == 0
+    saved = json.loads((tmp_path / "eval" / "metrics.json").read_text())
+    assert saved["test/mesh_lm3d"] == pytest.approx(metrics["test/mesh_lm3d"])
+    with open(tmp_path / "eval" / "test_mesh_per_image.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == metrics["test/mesh_num_images"]
+    assert np.mean([float(r["mesh_lm3d"]) for r in rows]) == pytest.approx(metrics["test/mesh_lm3d"])
+
+    other = _real_folder(tmp_path / "other", 3, references=3) / "alive"
+    metrics, _ = evaluate(compose_cfg([*base, f"callbacks.test_report.mesh_reference={other}"], tmp_path / "eval2",
+                                      config_name="evaluate"))
+    assert (metrics["test/mesh_num_images"], metrics["test/mesh_num_skipped"]) == (n_test, 0)
+    metrics, _ = evaluate(compose_cfg([*base, "callbacks.test_report.mesh_reference=null"], tmp_path / "eval3",
+                                      config_name="evaluate"))
+    assert not any(k.startswith("test/mesh_") for k in metrics)
+
+
+def test_a_relative_real_folder_is_found_from_the_repository_root(tmp_path, monkeypatch):
+    from cariface.eval.real_mesh import reference_folder, repository_root, resolve_folder
+
+    repo = repository_root()
+    if repo is None:
+        pytest.skip("an installed copy: no repository to resolve against")
+    monkeypatch.chdir(tmp_path)
+    assert resolve_folder("src/cariface/conf") == repo / "src/cariface/conf"  # not under the cwd: the repository's
+    (tmp_path / "src/cariface/conf").mkdir(parents=True)
+    assert resolve_folder("src/cariface/conf") == tmp_path / "src/cariface/conf"  # the cwd comes first
+    assert resolve_folder(str(tmp_path / "x")) == tmp_path / "x" and resolve_folder(None) is None
+    assert resolve_folder("no/such/place") == tmp_path / "no/such/place"  # for the caller's message
+    assert reference_folder(tmp_path, "auto") is None and reference_folder(tmp_path, None) is None
+    with pytest.raises(FileNotFoundError, match="mesh reference folder"):
+        reference_folder(tmp_path, "no/such/place")
+
+
+def test_the_3d_table_command_scores_the_predictor_meshes(tmp_path, capsys):
+    """benchmarks/score_mesh3d.py: one row per picture with a reference, the mean, the count closer, a CSV."""
+    import csv
+    import importlib.util
+    from pathlib import Path
+
+    from tests.api.conftest import tiny_checkpoint
+
+    script = Path(__file__).resolve().parents[2] / "benchmarks" / "score_mesh3d.py"
+    spec = importlib.util.spec_from_file_location("score_mesh3d", script)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    ckpt = tiny_checkpoint(tmp_path / "t.ckpt", steps=1)
+    folder = _real_folder(tmp_path / "real", 3, references=2)
+    assert mod.main([str(ckpt), str(folder), "--refine", "0", "--csv", str(tmp_path / "m.csv")]) == 0
+    out = capsys.readouterr().out
+    assert "scored 2, skipped 1" in out and "| 1.jpg |" in out and "| 2.jpg |" in out and "| 3.jpg |" not in out
+    assert "closer than the mean shape on 0 of 2" in out  # the references are the template: the baseline is 0
+    with open(tmp_path / "m.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["name"] for r in rows] == ["1.jpg", "2.jpg"]
+    assert all(float(r["mesh_lm3d_mean_shape"]) < 1e-6 < float(r["mesh_lm3d"]) for r in rows)
+    with pytest.raises(SystemExit, match="no reference meshes"):
+        mod.main([str(ckpt), str(_real_folder(tmp_path / "bare", 1))])

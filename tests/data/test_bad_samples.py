@@ -80,15 +80,15 @@ def test_mostly_outside_crop_warns(tmp_path, caplog):
 
 
 def test_predictor_input_box_or_landmarks_outside_the_image_is_a_clear_error():
-    from cariface.data.inference import prepare_image
+    from cariface.inference.faces import find_face
 
     img = np.zeros((100, 120, 3), np.uint8)
     with pytest.raises(ValueError, match="box for the 120x100 image.*wholly outside"):
-        prepare_image(img, box_xyxy=[5000, 5000, 5100, 5100], image_size=32)
+        find_face(img, 32, 1.2, box=[5000, 5000, 5100, 5100])
     lm = np.random.default_rng(0).uniform(20, 80, (68, 2))
     with pytest.raises(ValueError, match="landmarks .*wholly outside"):
-        prepare_image(img, landmarks=lm * 1e6, image_size=32)
-    assert prepare_image(img, box_xyxy=[10, 10, 60, 70], image_size=32)["image"].shape == (1, 3, 32, 32)
+        find_face(img, 32, 1.2, landmarks=lm * 1e6)
+    assert find_face(img, 32, 1.2, box=[10, 10, 60, 70]).source == "box"
 
 
 def test_dangling_links_and_unreadable_entries_are_counted(tmp_path):

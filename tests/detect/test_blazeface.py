@@ -45,14 +45,20 @@ def blazeface():
 
 
 @pytest.fixture(scope="module")
-def synthetic_faces(face_model, tmp_path_factory):
-    """Labelled 128 px synthetic caricatures, as (rgb, landmarks) pairs."""
-    from cariface.data.formats import read_image, read_release
+def synthetic_set(face_model, tmp_path_factory):
+    """A release-layout folder of 8 labelled 128 px synthetic caricatures."""
     from cariface.synth.dataset import generate_dataset
 
-    out = generate_dataset(tmp_path_factory.mktemp("bf") / "syn", 8, seed=0, progress=False, face_model=face_model,
-                           image_size=128, test_fraction=0.0)
-    recs, _ = read_release(out, "train")
+    return generate_dataset(tmp_path_factory.mktemp("bf") / "syn", 8, seed=0, progress=False, face_model=face_model,
+                            image_size=128, test_fraction=0.0)
+
+
+@pytest.fixture(scope="module")
+def synthetic_faces(synthetic_set):
+    """The synthetic caricatures as (rgb, landmarks) pairs."""
+    from cariface.data.formats import read_image, read_release
+
+    recs, _ = read_release(synthetic_set, "train")
     return [(read_image(r.image_path), np.asarray(r.landmarks, float)) for r in recs]
 
 
@@ -95,6 +101,27 @@ def test_blazeface_finds_synthetic_faces_and_follows_known_transforms(blazeface,
         np.testing.assert_allclose(vc, c + [32, 0], atol=0.1 * s)
         assert abs(vs / s - 1) < 0.25
     assert found >= 6  # 8 of 8 here; 278 of 300 in the calibration run (docs/predict.md)
+
+
+def test_the_calibration_command_refits_the_shipped_blazeface_calibration(blazeface, synthetic_set, tmp_path):
+    import json
+
+    from hydra import compose, initialize_config_module
+    from hydra.core.global_hydra import GlobalHydra
+
+    from cariface.detect.blazeface import BLAZEFACE_CALIBRATION
+    from cariface.detect.calibrate_on_synthetic import run
+
+    GlobalHydra.instance().clear()
+    with initialize_config_module("cariface.conf", version_base="1.3"):
+        cfg = compose("calibrate_on_synthetic", overrides=[f"root={synthetic_set}", "detector=blazeface", "num=8",
+                                                           "upscale=2", f"out={tmp_path / 'cal.json'}"])
+    got = run(cfg)
+    assert got["images"] == 8 and got["found"] >= 6 and json.loads((tmp_path / "cal.json").read_text()) == got
+    # the shipped numbers come from 278 such faces of another set (same renderer, same 2x enlargement)
+    cal = got["calibration"]
+    assert abs(cal["dx"] - BLAZEFACE_CALIBRATION.dx) < 0.05 and abs(cal["dy"] - BLAZEFACE_CALIBRATION.dy) < 0.06
+    assert abs(cal["scale"] / BLAZEFACE_CALIBRATION.scale - 1) < 0.1 and cal["fitted_on"] == got["found"]
 
 
 def test_blazeface_on_blank_bad_input_and_bad_weights(blazeface, tmp_path, monkeypatch):

@@ -8,7 +8,7 @@ import pytest
 pytest.importorskip("dlib")
 
 from cariface.eval.baselines import landmark_boxes, mean_landmarks_baseline  # noqa: E402
-from cariface.eval.ert_baseline import ERTBaseline  # noqa: E402
+from cariface.model.baselines.ert_predictor import ERTBaseline  # noqa: E402
 from cariface.eval.metrics import landmark_errors  # noqa: E402
 
 

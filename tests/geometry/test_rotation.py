@@ -1,12 +1,15 @@
-"""cariface.geometry.rotation: exp/log against Rodrigues by hand, polar, branch consistency."""
+"""cariface.geometry.rotation: exp/log against Rodrigues by hand, the left Jacobian by finite differences,
+polar, branch consistency."""
 
 import math
 
 import numpy as np
 import pytest
+import roma
 import torch
 
-from cariface.geometry.rotation import bfs_levels, exp_so3, log_so3, make_consistent, polar
+from cariface.geometry.rotation import (bfs_levels, exp_so3, left_jacobian, left_jacobian_matrix, log_so3,
+                                       make_consistent, polar, skew)
 
 
 def _rodrigues(r: np.ndarray) -> np.ndarray:
@@ -93,3 +96,28 @@ def test_closed_form_without_autograd_matches_rodrigues_at_every_angle(dtype, at
     import roma
 
     assert torch.equal(exp_so3(rg), roma.rotvec_to_rotmat(rg))  # the differentiable path is roma's
+
+
+def test_skew_is_the_cross_product():
+    a, b = torch.randn(2, 5, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(3))
+    torch.testing.assert_close((skew(a) @ b[..., None])[..., 0], torch.linalg.cross(a, b), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("scale", [1e-5, 0.3, 2.5])
+def test_left_jacobian_is_the_derivative_of_exp(scale):
+    gen = torch.Generator().manual_seed(1)
+    phi = scale * torch.randn(6, 3, dtype=torch.float64, generator=gen)
+    v = torch.randn(6, 3, dtype=torch.float64, generator=gen)
+    a, b = left_jacobian(phi)
+    k = skew(phi)
+    jl = left_jacobian_matrix(phi)
+    by_products = torch.eye(3, dtype=torch.float64) + a[:, None, None] * k + b[:, None, None] * (k @ k)
+    torch.testing.assert_close(jl, by_products, rtol=0, atol=1e-14)
+    t = 1e-6
+    rp = roma.rotvec_to_rotmat(phi + t * v)
+    rm = roma.rotvec_to_rotmat(phi - t * v)
+    numeric = (rp - rm) / (2 * t) @ roma.rotvec_to_rotmat(phi).transpose(-1, -2)
+    torch.testing.assert_close(numeric, skew((jl @ v[..., None])[..., 0]), rtol=0, atol=1e-8)
+    # the right Jacobian: exp(phi + t v) = exp(phi) exp(t [J_r v]x) + O(t^2), J_r = J_left(-phi)
+    right = roma.rotvec_to_rotmat(phi).transpose(-1, -2) @ (rp - rm) / (2 * t)
+    torch.testing.assert_close(right, skew((left_jacobian_matrix(-phi) @ v[..., None])[..., 0]), rtol=0, atol=1e-8)

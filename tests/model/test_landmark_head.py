@@ -4,9 +4,11 @@ import lightning as L
 import pytest
 import torch
 
+from cariface.geometry.camera import project
 from cariface.model.encoder import Encoder
 from cariface.model.landmark_head import LandmarkHead, head_loss, soft_argmax
 from cariface.model.module import CariFaceModule
+from cariface.model.silhouette import gather_landmarks
 from cariface.utils.testing import ToyFaceData, tiny_template
 
 
@@ -53,11 +55,9 @@ def _model(lr=1e-4, **head):
 def test_head_points_replace_the_projected_ones(points):
     torch.manual_seed(0)
     m = _model(points=points).eval()
-    with torch.no_grad():
-        out = m(torch.randn(2, 3, 32, 32))
-        lm = m.predict_eval_landmarks(out["vertices"], out["pose"], out["head_landmarks"])
-        mesh = m.predict_eval_landmarks(out["vertices"], out["pose"])  # no head points given: the mesh's
-    head = out["head_landmarks"]
+    res = m.net.infer(torch.randn(2, 3, 32, 32))
+    lm, head = res.landmarks, res.head_landmarks
+    mesh = project(gather_landmarks(res.vertices, res.landmark_ids), res.pose)  # the mesh's own points
     torch.testing.assert_close(lm[:, 17:], head[:, 17:])
     if points == "inner":
         torch.testing.assert_close(lm[:, :17], mesh[:, :17])
@@ -69,7 +69,7 @@ def test_head_points_replace_the_projected_ones(points):
 def test_head_off_by_default_and_bad_settings():
     m = CariFaceModule(template="tiny", template_obj=tiny_template(), image_size=32, encoder={"arch": "resnet18"},
                        pca_init=False, decoder_hidden=[32, 16], shape_dim=24)
-    assert m.landmark_head is None and "head_landmarks" not in m.eval()(torch.randn(1, 3, 32, 32))
+    assert m.net.landmark_head is None and "head_landmarks" not in m.eval()(torch.randn(1, 3, 32, 32))
     with pytest.raises(ValueError, match="landmark_head.points"):
         _model(points="contour")
     with pytest.raises(ValueError, match="unknown model.landmark_head"):
@@ -98,17 +98,19 @@ def test_head_learns_the_labels_with_lightning(tmp_path):
 
 
 def test_head_checkpoint_round_trip(tmp_path):
-    from cariface.model.checkpoint import load_module
+    from cariface.model.checkpoint import load_network
+    from cariface.model.module_classes import load_module
     from tests.api.conftest import tiny_checkpoint
 
     path = tiny_checkpoint(tmp_path / "h.ckpt", steps=1, landmark_head={"enabled": True, "points": "all", "width": 8})
     m = load_module(path).eval()
-    assert m.landmark_head is not None and m.hparams.landmark_head["points"] == "all"
+    assert m.net.landmark_head is not None and m.hparams.landmark_head["points"] == "all"
     x = torch.randn(1, 3, 32, 32)
     with torch.no_grad():
         out = m(x)
-        lm = m.predict_eval_landmarks(out["vertices"], out["pose"], out["head_landmarks"])
-    torch.testing.assert_close(lm, out["head_landmarks"])
+    for net in (m.net, load_network(path)):
+        assert net.head_points == "all"
+        torch.testing.assert_close(net.infer(x).landmarks, out["head_landmarks"])
 
 
 def test_landmark_head_module_shapes():
@@ -127,12 +129,17 @@ def test_flip_averaged_landmarks_are_mirror_symmetric(head):
     m = CariFaceModule(template="tiny", template_obj=tiny_template(), image_size=32, encoder={"arch": "resnet18"},
                        pca_init=False, decoder_hidden=[32, 16], shape_dim=24, eval_flip=True, **kw).eval()
     x = torch.randn(2, 3, 32, 32)
-    with torch.no_grad():
-        _, lm = m.eval_landmarks(x)
-        _, lm_flipped = m.eval_landmarks(torch.flip(x, dims=[-1]))
-        plain = m._eval_once(x)[1]
+    lm = m.net.infer(x).landmarks
+    lm_flipped = m.net.infer(torch.flip(x, dims=[-1])).landmarks
+    m.net.eval_flip = False
+    plain = m.net.infer(x).landmarks
     torch.testing.assert_close(lm_flipped, torch.as_tensor(flip_landmarks(lm.numpy(), 32)), atol=1e-4, rtol=0)
     assert not torch.allclose(lm, plain, atol=1e-3)  # the flip changed the answer (an untrained net is not symmetric)
+
+
+def _fields(out) -> set[str]:
+    """The fields of a NetOutput that are set."""
+    return {k for k, v in out._asdict().items() if v is not None}
 
 
 def _eval_model(points: str, flip: bool) -> CariFaceModule:
@@ -149,40 +156,40 @@ def test_flip_in_one_batch_equals_two_passes(points):
     torch.manual_seed(1)
     m = _eval_model(points, flip=True)
     x = torch.randn(3, 3, 32, 32)
-    with torch.no_grad():
-        out, lm = m.eval_landmarks(x)
-        ref_out, ref_lm = m._eval_once(x)
-        ref_lm = 0.5 * (ref_lm + m.mirror_landmarks(m._eval_once(torch.flip(x, dims=[-1]))[1], 32))
-    torch.testing.assert_close(lm, ref_lm, atol=1e-4, rtol=0)
-    assert set(out) == set(ref_out)
+    out = m.net.infer(x)
+    m.net.eval_flip = False  # the same network, one pass per crop
+    ref = m.net.infer(x)
+    ref_lm = 0.5 * (ref.landmarks + m.net.mirror_landmarks(m.net.infer(torch.flip(x, dims=[-1])).landmarks, 32))
+    torch.testing.assert_close(out.landmarks, ref_lm, atol=1e-4, rtol=0)
+    assert _fields(out) == _fields(ref)
     for k in ("vertices", "pose", "head_landmarks"):
-        torch.testing.assert_close(out[k], ref_out[k], atol=1e-5, rtol=1e-5)
-    assert torch.equal(out["landmark_ids"], ref_out["landmark_ids"])
+        torch.testing.assert_close(getattr(out, k), getattr(ref, k), atol=1e-5, rtol=1e-5)
+    assert torch.equal(out.landmark_ids, ref.landmark_ids)
 
 
 @pytest.mark.parametrize("flip", [True, False])
 @pytest.mark.parametrize("points", ["all", "inner"])
 def test_landmarks_without_the_mesh_and_the_mesh_later(points, flip):
-    """eval_landmarks(mesh=False) skips the mesh only when the head gives every point; the same landmarks,
-    and decode_mesh of its codes gives the same mesh, pose and ids as the full pass."""
+    """infer(mesh=False) skips the mesh only when the head gives every point; the same landmarks, and infer
+    of that output decodes its codes into the same mesh, pose and ids as the full pass."""
     torch.manual_seed(2)
     m = _eval_model(points, flip)
     x = torch.randn(5, 3, 32, 32)
-    with torch.no_grad():
-        out, lm = m.eval_landmarks(x)
-        quick, quick_lm = m.eval_landmarks(x, chunk=2, mesh=False)
-        assert m.landmarks_need_no_mesh == (points == "all")
-        if points == "inner":  # the contour comes from the mesh: nothing to skip
-            assert set(quick) == set(out)
-            torch.testing.assert_close(quick_lm, lm, atol=1e-4, rtol=0)  # other chunks: round-off
-            return
-        assert set(quick) == {"code"} and quick["code"].shape == (5, 24 + 6)
-        torch.testing.assert_close(quick_lm, lm, atol=1e-5, rtol=0)
-        later = m.decode_mesh(quick["code"], chunk=3)  # other chunks than either pass: round-off only
-    assert set(later) == set(out) - {"head_landmarks"}
+    out = m.net.infer(x)
+    quick = m.net.infer(x, chunk=2, mesh=False)
+    assert m.net.landmarks_need_no_mesh == (points == "all")
+    if points == "inner":  # the contour comes from the mesh: nothing to skip
+        assert _fields(quick) == _fields(out)
+        torch.testing.assert_close(quick.landmarks, out.landmarks, atol=1e-4, rtol=0)  # other chunks: round-off
+        return
+    assert _fields(quick) == {"landmarks", "code"} and quick.code.shape == (5, 24 + 6)
+    torch.testing.assert_close(quick.landmarks, out.landmarks, atol=1e-5, rtol=0)
+    later = m.net.infer(quick, chunk=3)  # other chunks than either pass: round-off only
+    assert _fields(later) == _fields(out) - {"head_landmarks"}
+    assert torch.equal(later.landmarks, quick.landmarks)
     for k in ("dr", "vertices", "pose"):
-        torch.testing.assert_close(later[k], out[k], atol=1e-5, rtol=1e-5)
-    assert torch.equal(later["landmark_ids"], out["landmark_ids"])
+        torch.testing.assert_close(getattr(later, k), getattr(out, k), atol=1e-5, rtol=1e-5)
+    assert torch.equal(later.landmark_ids, out.landmark_ids)
 
 
 def test_folded_batch_norms_give_the_heads_points_in_evaluation():

@@ -87,7 +87,7 @@ def test_backbone_lr_scale_groups_and_schedule(tmp_path):
     L.seed_everything(0)
     dm = ToyFaceData(tiny_template(), num_train=4, num_val=2, num_test=2, image_size=32, batch_size=4)
     m = _scaled_model(0.1, {"kind": "wsd", "final_ratio": 0.3, "decay_from": 0.5})
-    conv = m.encoder.net.conv1.weight.detach().clone()
+    conv = m.net.encoder.net.conv1.weight.detach().clone()
     trainer = L.Trainer(max_steps=6, accelerator="cpu", logger=False, enable_progress_bar=False,
                         enable_model_summary=False, enable_checkpointing=False, default_root_dir=tmp_path,
                         limit_val_batches=0)
@@ -95,10 +95,10 @@ def test_backbone_lr_scale_groups_and_schedule(tmp_path):
     backbone, rest = trainer.optimizers[0].param_groups
     assert backbone["lr"] == pytest.approx(3e-5, rel=1e-6) and rest["lr"] == pytest.approx(3e-4, rel=1e-6)
     ids = {id(p) for p in backbone["params"]}
-    assert id(m.encoder.net.conv1.weight) in ids and id(m.encoder.head.weight) not in ids
-    assert not any(id(p) in ids for p in m.decoder.parameters())
+    assert id(m.net.encoder.net.conv1.weight) in ids and id(m.net.encoder.head.weight) not in ids
+    assert not any(id(p) in ids for p in m.net.decoder.parameters())
     assert len(ids) + len(rest["params"]) == len(list(m.parameters()))
-    assert not m.encoder.net.conv1.weight.detach().equal(conv)  # the backbone still learns
+    assert not m.net.encoder.net.conv1.weight.detach().equal(conv)  # the backbone still learns
 
 
 def test_backbone_lr_scale_moves_the_backbone_less():
@@ -110,11 +110,11 @@ def test_backbone_lr_scale_moves_the_backbone_less():
         torch.manual_seed(0)
         m = _scaled_model(scale)
         opt = m.configure_optimizers()
-        before = m.encoder.net.conv1.weight.detach().clone()
+        before = m.net.encoder.net.conv1.weight.detach().clone()
         x = torch.randn(2, 3, 32, 32)
-        m.encoder(x).square().sum().backward()
+        m.net.encoder(x).square().sum().backward()
         opt.step()
-        moves[scale] = (m.encoder.net.conv1.weight.detach() - before).abs().max().item()
+        moves[scale] = (m.net.encoder.net.conv1.weight.detach() - before).abs().max().item()
     assert moves[0.25] == pytest.approx(0.25 * moves[1.0], rel=1e-4)
 
 

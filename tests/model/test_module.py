@@ -1,4 +1,5 @@
-"""CariFaceModule: initial pose, finite geometry near rotation pi, overfitting, checkpoints, Predictor."""
+"""CariFaceModule and its network: initial pose, finite geometry near rotation pi, overfitting, checkpoints
+(old ones too), Predictor."""
 
 import math
 
@@ -52,14 +53,14 @@ def test_geometry_finite_with_rotations_near_pi(template):
 
     m = _model(template)
     V = template.num_vertices
-    dr = m.deformation.identity_dr(2).clone()
+    dr = m.net.deformation.identity_dr(2).clone()
     axis = torch.nn.functional.normalize(torch.randn(2, V, 3, generator=torch.Generator().manual_seed(0)), dim=-1)
     angle = torch.tensor([math.pi - 1e-4, math.pi])[:, None, None]
     dr[..., :3] = axis * angle
     dr.requires_grad_(True)
-    verts = m.deformation.decode(dr)
+    verts = m.net.deformation.decode(dr)
     pose = torch.tensor([[40.0, 0.0, math.pi - 1e-3, 0.0, 32.0, 32.0]] * 2, requires_grad=True)
-    lm = m.predict_landmarks(verts, pose, torch.zeros(2, 68, 2))
+    lm = m.net.label_landmarks(verts, pose, torch.zeros(2, 68, 2))
     loss = vertex_loss(verts, torch.zeros_like(verts)) + 1e-3 * landmark_loss(lm, torch.zeros(2, 68, 2))
     loss.backward()
     assert torch.isfinite(verts).all() and torch.isfinite(loss)
@@ -79,7 +80,7 @@ def test_overfit_cuts_training_loss_tenfold(template):
     losses = []
     for _ in range(40):
         out = m(batch["image"])
-        lm = m.predict_landmarks(out["vertices"], out["pose"], batch["landmarks"])
+        lm = m.net.label_landmarks(out["vertices"], out["pose"], batch["landmarks"])
         l_ver, l_lan = m._losses(batch, out, lm)
         loss = l_ver + m.lambda_lan * l_lan
         opt.zero_grad()
@@ -92,7 +93,7 @@ def test_overfit_cuts_training_loss_tenfold(template):
 
 def test_checkpoint_roundtrip_weights_only_and_predictor(template, tmp_path):
     from cariface.api import Predictor
-    from cariface.model.checkpoint import load_module
+    from cariface.model.module_classes import load_module
 
     dm = ToyFaceData(template, num_train=4, num_val=2, num_test=2, image_size=64, batch_size=2)
     m = _model(template)
@@ -137,10 +138,10 @@ def test_predictor_at_pose_zero_puts_the_landmark_box_on_the_given_box(template)
 
     m = _model(template, silhouette_update=False, image_size=96)
     with torch.no_grad():  # decoder -> identity DR (the template), pose part -> raw zero
-        m.decoder.last.weight.zero_()
-        m.decoder.last.bias.copy_(m.deformation.identity_dr(1)[0].reshape(-1))
-        m.encoder.head.weight.zero_()
-        m.encoder.head.bias.zero_()
+        m.net.decoder.last.weight.zero_()
+        m.net.decoder.last.bias.copy_(m.net.deformation.identity_dr(1)[0].reshape(-1))
+        m.net.encoder.head.weight.zero_()
+        m.net.encoder.head.bias.zero_()
     img = np.random.default_rng(1).integers(0, 255, (200, 240, 3), dtype=np.uint8)
     box = np.array([60.0, 40.0, 160.0, 140.0])  # square, side 100
     out = Predictor(m).predict(img, box=box)
@@ -165,17 +166,17 @@ def test_fit_starts_from_the_training_pca_and_a_resume_keeps_its_weights(templat
               default_root_dir=tmp_path, limit_val_batches=0, enable_checkpointing=False)
     trainer = L.Trainer(max_steps=1, **kw)
     trainer.fit(m, datamodule=dm)
-    pca = load_or_build_pca(training_items(dm), template, n_components=m.decoder.basis_size,
-                            cache_dir=tmp_path / "pca", dm=m.deformation)
-    torch.testing.assert_close(m.decoder.last.bias.detach().double(), torch.as_tensor(pca.mean), atol=1e-6, rtol=0)
+    pca = load_or_build_pca(training_items(dm), template, n_components=m.net.decoder.basis_size,
+                            cache_dir=tmp_path / "pca", dm=m.net.deformation)
+    torch.testing.assert_close(m.net.decoder.last.bias.detach().double(), torch.as_tensor(pca.mean), atol=1e-6, rtol=0)
 
     with torch.no_grad():  # a trained state that differs from the PCA initialisation
-        m.decoder.last.bias.add_(0.5)
+        m.net.decoder.last.bias.add_(0.5)
     path = tmp_path / "moved.ckpt"
     trainer.save_checkpoint(path)
     again = _model(template, pca_init=True, pca={"cache_dir": str(tmp_path / "pca")}, optimizer=still)
     L.Trainer(max_steps=2, **kw).fit(again, datamodule=dm, ckpt_path=path, weights_only=True)
-    torch.testing.assert_close(again.decoder.last.bias, m.decoder.last.bias)  # restored, not re-initialised
+    torch.testing.assert_close(again.net.decoder.last.bias, m.net.decoder.last.bias)  # restored, not re-initialised
 
 
 def test_a_template_spec_that_names_no_mesh_is_a_clear_error(template):
@@ -194,7 +195,7 @@ def test_eval_predictions_do_not_see_the_ground_truth(template, tmp_path):
     """Validation, test and evaluate (a loaded checkpoint under trainer.test) predict the same
     landmarks whatever the batch's ground truth; only the scores change."""
     from cariface.eval.metrics import landmark_errors
-    from cariface.model.checkpoint import load_module
+    from cariface.model.module_classes import load_module
 
     dm = ToyFaceData(template, num_train=2, num_val=2, num_test=4, image_size=64, batch_size=4, max_angle=0.6)
     dm.setup()
@@ -204,7 +205,7 @@ def test_eval_predictions_do_not_see_the_ground_truth(template, tmp_path):
     with torch.no_grad():
         out = m(batch["image"])
         # the check is sensitive: the label rule picks other contour vertices for the other labels
-        by_label = [m.predict_landmarks(out["vertices"], out["pose"], b["landmarks"], mode="label") for b in (batch, other)]
+        by_label = [m.net.label_landmarks(out["vertices"], out["pose"], b["landmarks"]) for b in (batch, other)]
         assert not torch.equal(*by_label)
         _, val_a = m._eval_step(batch, "val")
         _, val_b = m._eval_step(other, "val")
@@ -230,10 +231,40 @@ def test_eval_predictions_do_not_see_the_ground_truth(template, tmp_path):
 
 def test_eval_contour_fixed_uses_the_template_ids(template):
     m = _model(template, eval_contour="fixed").eval()
-    with torch.no_grad():
-        out = m(torch.randn(2, 3, 64, 64))
-        lm = m.predict_eval_landmarks(out["vertices"], out["pose"])
-    fixed = project(out["vertices"][:, torch.as_tensor(template.landmarks)], out["pose"])
-    assert torch.equal(lm, fixed)
+    res = m.net.infer(torch.randn(2, 3, 64, 64))
+    fixed = project(res.vertices[:, torch.as_tensor(template.landmarks)], res.pose)
+    assert torch.equal(res.landmarks, fixed)
+    assert torch.equal(res.landmark_ids, torch.as_tensor(template.landmarks).expand(2, 68))
     with pytest.raises(ValueError, match="eval_contour"):
         _model(template, eval_contour="label")
+
+
+def test_checkpoints_from_before_the_network_moved_load_everywhere(template, tmp_path):
+    """A checkpoint in the layout written before the network moved into ``CariFaceModule.net`` (state-dict keys
+    without ``net.``, no network class entry) loads as the plain network, as the module and as a resume."""
+    from cariface.model.checkpoint import NETWORK_KEY, load_network
+    from cariface.model.module_classes import load_module
+
+    dm = ToyFaceData(template, num_train=4, num_val=2, num_test=2, image_size=32, batch_size=2)
+    still = {"_target_": "torch.optim.SGD", "_partial_": True, "lr": 0.0}  # the resumed step leaves weights as set
+    m = _model(template, image_size=32, optimizer=still)
+    kw = dict(accelerator="cpu", logger=False, enable_progress_bar=False, enable_model_summary=False,
+              default_root_dir=tmp_path, limit_val_batches=0, enable_checkpointing=False)
+    trainer = L.Trainer(max_steps=1, **kw)
+    trainer.fit(m, datamodule=dm)
+    trainer.save_checkpoint(tmp_path / "new.ckpt")
+    new = torch.load(tmp_path / "new.ckpt", map_location="cpu", weights_only=True)
+    assert new[NETWORK_KEY] == "cariface.model.network.CariFaceNet"
+    assert all(k.startswith("net.") for k in new["state_dict"])
+    old = {k: v for k, v in new.items() if k != NETWORK_KEY}
+    old["state_dict"] = {k[len("net."):]: v for k, v in new["state_dict"].items()}
+    torch.save(old, tmp_path / "old.ckpt")
+    x = torch.randn(3, 3, 32, 32, generator=torch.Generator().manual_seed(0))
+    want = m.eval().net.infer(x)
+    for net in (load_network(tmp_path / "old.ckpt"), load_module(tmp_path / "old.ckpt").net):
+        got = net.infer(x)
+        assert torch.equal(got.landmarks, want.landmarks) and torch.equal(got.vertices, want.vertices)
+    again = _model(template, image_size=32, optimizer=still)
+    L.Trainer(max_steps=2, **kw).fit(again, datamodule=dm, ckpt_path=tmp_path / "old.ckpt", weights_only=True)
+    for a, b in zip(again.net.parameters(), m.net.parameters()):  # (batch-norm statistics move in the step)
+        torch.testing.assert_close(a, b)  # restored from the old keys, not left at the new module's start

@@ -8,10 +8,10 @@ import torch
 
 from cariface.geometry import DeformationModel, Template
 from cariface.space import pca as pca_mod
-from cariface.space.pca import DRPCA, dataset_vertex_files, drpca_baseline, load_or_build_pca
+from cariface.space.pca import DRPCA, dataset_vertex_files, drpca_representation, load_or_build_pca
 from cariface.space.reference_set import reference_set_from_meshes
 from tests.conftest import cap_mesh
-from tests.space.test_fitting import smooth_deformations
+from tests.space.test_reference_weights import smooth_deformations
 
 
 def low_rank_drs(n: int = 12, nv: int = 30, seed: int = 0) -> np.ndarray:
@@ -108,7 +108,7 @@ def test_dataset_pca_is_cached_by_content(cap, tmp_path):
     assert third.source is None and len(list((root / "cache").glob("pca_*.npz"))) == 2
 
 
-def test_fitted_source_and_drpca_baseline(cap, tmp_path):
+def test_fitted_source_and_drpca_representation(cap, tmp_path):
     tpl, dm, meshes = cap
     ref = reference_set_from_meshes(meshes[:4], tpl, dm=dm, cache=False)
     with pytest.warns(UserWarning, match="pads"):
@@ -119,8 +119,8 @@ def test_fitted_source_and_drpca_baseline(cap, tmp_path):
     # The basis holds the fitted DRs of the training meshes: full rank reproduces them.
     fitted_dr = torch.as_tensor(np.load(next(tmp_path.glob("fitted_*/chunk_00000.npz")))["dr"])
     torch.testing.assert_close(pca.project(fitted_dr), fitted_dr, rtol=0, atol=1e-9)
-    full = drpca_baseline(pca, dm, meshes[:2], n_components=pca.n_components)
-    one = drpca_baseline(pca, dm, meshes[:2], n_components=1)
+    full = drpca_representation(pca, dm, meshes[:2], n_components=pca.n_components)
+    one = drpca_representation(pca, dm, meshes[:2], n_components=1)
     assert one.shape == (2, tpl.num_vertices, 3)
     target = torch.as_tensor(meshes[:2] - meshes[:2].mean(1, keepdims=True))
     assert (full - target).norm() < (one - target).norm()

@@ -17,7 +17,7 @@ from cariface.space.reference_set import (
     reference_set_from_meshes,
 )
 from tests.conftest import cap_mesh
-from tests.space.test_fitting import smooth_deformations
+from tests.space.test_reference_weights import smooth_deformations
 
 
 @pytest.fixture(scope="module")
@@ -100,7 +100,7 @@ def test_load_vertices_rejects_bad_input(tmp_path):
 
 
 def test_space_facade_exports():
-    for name in ("DRPCA", "fit_meshes", "builtin_reference_set", "load_or_build_pca", "drpca_baseline"):
+    for name in ("DRPCA", "fit_meshes", "builtin_reference_set", "load_or_build_pca", "drpca_representation"):
         assert hasattr(space, name)
 
 

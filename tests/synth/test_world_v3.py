@@ -10,6 +10,8 @@ import pytest
 
 from cariface.synth.shapes import DEFAULT_EXAGGERATION, ShapeSampler, mouth_components
 
+SYNTH2_HEAD = {"hair_volume": [1.0, 1.15], "hair_height": [0.9, 1.1], "ears": 0.0, "ear_size": [0.7, 1.0]}  # no ears
+
 
 def _params(sampler, seed=7, domain="artist"):
     return sampler.sample_params(np.random.default_rng(seed), domain)
@@ -48,7 +50,7 @@ def test_open_mouth_only_adds_to_the_expression_and_off_draws_nothing(toy_model)
 
 def test_ears_and_wide_hair_paint_outside_the_face(toy_model):
     from cariface.geometry import camera
-    from cariface.synth.looks import HEAD_V2, head_extras, sample_look
+    from cariface.synth.looks import head_extras, sample_look
 
     import torch
 
@@ -66,9 +68,9 @@ def test_ears_and_wide_hair_paint_outside_the_face(toy_model):
                     R, head)
         return img.any(axis=2)
 
-    base = painted(HEAD_V2)
-    ears = painted({**HEAD_V2, "ears": 1.0})
-    wide = painted({**HEAD_V2, "hair_volume": [1.6, 1.6]})
+    base = painted(SYNTH2_HEAD)
+    ears = painted({**SYNTH2_HEAD, "ears": 1.0})
+    wide = painted({**SYNTH2_HEAD, "hair_volume": [1.6, 1.6]})
     assert ears.sum() > base.sum() and (ears >= base).all()  # ears add paint, remove none
     assert wide.sum() > base.sum()
 
@@ -85,30 +87,30 @@ def _posed(toy_model, size=96):
 
 
 def _extras(toy_model, body, seed=1, size=96):
-    from cariface.synth.looks import HEAD_V2, head_extras, sample_look
+    from cariface.synth.looks import head_extras, sample_look
 
     verts, pose, R = _posed(toy_model, size)
     look = dataclasses.replace(sample_look(np.random.default_rng(0), "painted"), has_hair=False)
     img = np.zeros((size, size, 3), np.uint8)
     rng = np.random.default_rng(seed)
-    head_extras(img, rng, verts, pose, look, "painted", R, HEAD_V2, body)
+    head_extras(img, rng, verts, pose, look, "painted", R, SYNTH2_HEAD, body)
     return img, rng.uniform()  # the next number tells how many the extras drew
 
 
 def test_body_knobs_off_reproduce_synth3_and_short_necks_raise_the_shoulders(toy_model):
-    from cariface.synth.looks import BODY_V3
+    from cariface.synth.looks import BODY_PLAIN
 
     # seed 1 draws the shoulders (p 0.85); the default knobs and no knobs are the same picture and stream
     base, nxt = _extras(toy_model, None)
-    same, nxt2 = _extras(toy_model, dict(BODY_V3))
+    same, nxt2 = _extras(toy_model, dict(BODY_PLAIN))
     np.testing.assert_array_equal(base, same)
     assert nxt == nxt2
     # a collar and a suit draw more numbers only when they are on
-    dressed, nxt3 = _extras(toy_model, {**BODY_V3, "collar": 1.0, "suit": 1.0})
+    dressed, nxt3 = _extras(toy_model, {**BODY_PLAIN, "collar": 1.0, "suit": 1.0})
     assert nxt3 != nxt
 
-    long_neck, _ = _extras(toy_model, {**BODY_V3, "neck_length": [0.7, 0.7], "shoulder_width": [1.6, 1.6]})
-    short_neck, _ = _extras(toy_model, {**BODY_V3, "neck_length": [-0.1, -0.1], "shoulder_width": [1.6, 1.6]})
+    long_neck, _ = _extras(toy_model, {**BODY_PLAIN, "neck_length": [0.7, 0.7], "shoulder_width": [1.6, 1.6]})
+    short_neck, _ = _extras(toy_model, {**BODY_PLAIN, "neck_length": [-0.1, -0.1], "shoulder_width": [1.6, 1.6]})
     cols = slice(0, 20)  # beside the neck: only the shoulders paint there
     rows_long = np.flatnonzero(long_neck[:, cols].any(axis=(1, 2)))
     rows_short = np.flatnonzero(short_neck[:, cols].any(axis=(1, 2)))
@@ -120,11 +122,11 @@ def test_body_knobs_off_reproduce_synth3_and_short_necks_raise_the_shoulders(toy
 
 def test_body_settings_are_validated_and_leave_old_cache_keys(toy_model):
     from cariface.synth.dataset import dataset_key
-    from cariface.synth.looks import BODY_V3
+    from cariface.synth.looks import BODY_PLAIN
     from cariface.synth.world import merge_settings
 
     plain = dataset_key({"num_samples": 8}, toy_model)
-    assert dataset_key({"num_samples": 8, "body": dict(BODY_V3)}, toy_model) == plain
+    assert dataset_key({"num_samples": 8, "body": dict(BODY_PLAIN)}, toy_model) == plain
     assert dataset_key({"num_samples": 8, "body": {"collar": 0.5}}, toy_model) != plain
     with pytest.raises(ValueError, match="body.neck_length"):
         merge_settings({"body": {"neck_length": [0.5, 0.1]}})
@@ -147,14 +149,14 @@ def _head_extras(toy_model, head, has_hair, seed=1, size=96):
 
 def test_forehead_off_reproduces_synth3_and_on_paints_skin_above_the_mesh(toy_model):
     from cariface.geometry.camera import project_points
-    from cariface.synth.looks import HEAD_LATE, HEAD_V2
+    from cariface.synth.looks import FOREHEAD_OFF
 
-    base, nxt, _ = _head_extras(toy_model, HEAD_V2, has_hair=False)
-    same, nxt2, _ = _head_extras(toy_model, {**HEAD_V2, **HEAD_LATE}, has_hair=False)
+    base, nxt, _ = _head_extras(toy_model, SYNTH2_HEAD, has_hair=False)
+    same, nxt2, _ = _head_extras(toy_model, {**SYNTH2_HEAD, **FOREHEAD_OFF}, has_hair=False)
     np.testing.assert_array_equal(base, same)
     assert nxt == nxt2
 
-    tall = {**HEAD_V2, "forehead": 1.0, "forehead_height": [0.3, 0.3], "forehead_width": [0.7, 0.7]}
+    tall = {**SYNTH2_HEAD, "forehead": 1.0, "forehead_height": [0.3, 0.3], "forehead_width": [0.7, 0.7]}
     fore, nxt3, look = _head_extras(toy_model, tall, has_hair=False)
     assert nxt3 != nxt
     verts, pose, R = _posed(toy_model)
@@ -170,7 +172,7 @@ def test_forehead_off_reproduces_synth3_and_on_paints_skin_above_the_mesh(toy_mo
     assert 0.6 <= ratio.min() and ratio.max() <= 1.0 and np.ptp(ratio) < 0.05
 
     # the hair's top rises with the forehead, and the forehead is painted over it
-    hair0, _, _ = _head_extras(toy_model, HEAD_V2, has_hair=True)
+    hair0, _, _ = _head_extras(toy_model, SYNTH2_HEAD, has_hair=True)
     hair1, _, look = _head_extras(toy_model, tall, has_hair=True)
     top0, top1 = (np.flatnonzero(im[:, cx].any(axis=1)).min() for im in (hair0, hair1))
     assert top1 < top0

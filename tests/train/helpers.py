@@ -40,3 +40,46 @@ class SigtermAtStep(L.Callback):
             import signal
 
             os.kill(os.getpid(), signal.SIGTERM)
+
+
+class KillOnce(L.Callback):
+    """SIGKILLs this process after optimiser step ``step`` of job ``job`` (== ``at_job``), once.
+
+    The first kill creates ``flag``; a rerun of the same command finds it and trains on, so one
+    command line both dies and then continues. SIGKILL runs no handler: what is left on disk is
+    what a killed job leaves.
+    """
+
+    def __init__(self, step: int, flag: str, job=0, at_job=0):
+        self.step, self.flag, self.hit = int(step), Path(flag), str(job) == str(at_job)
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx):
+        if self.hit and trainer.global_step == self.step and not self.flag.exists():
+            import os
+            import signal
+
+            self.flag.write_text(str(self.step))
+            os.kill(os.getpid(), signal.SIGKILL)
+
+
+class CrashOnceInTest(L.Callback):
+    """Raises RuntimeError when testing starts, unless ``flag`` exists (which the first crash creates)."""
+
+    def __init__(self, flag: str):
+        self.flag = Path(flag)
+
+    def on_test_start(self, trainer, pl_module):
+        if not self.flag.exists():
+            self.flag.write_text("crashed")
+            raise RuntimeError("simulated crash in the test")
+
+
+class FitStartLog(L.Callback):
+    """Appends the global step at which each fit starts training to ``path`` (one line per fit)."""
+
+    def __init__(self, path: str):
+        self.path = Path(path)
+
+    def on_train_start(self, trainer, pl_module):
+        with self.path.open("a") as fh:
+            fh.write(f"{trainer.global_step}\n")

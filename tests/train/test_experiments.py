@@ -1,5 +1,7 @@
 """Every experiment composes; smoke, paper and one ablation run with fast_dev_run on tiny synthetic data."""
 
+from pathlib import Path
+
 import pytest
 
 from .conftest import EXPERIMENTS, TOY_OVERRIDES, compose_cfg, use_toy_data
@@ -112,8 +114,8 @@ def test_demo_uses_the_transfer_world_and_augmentation_at_a_smaller_budget(tmp_p
     from cariface.model.input_spec import check_refine
     from cariface.synth.world import merge_settings
 
-    # since the eleventh landing demo draws transfer's world at a smaller size: the real annotators'
-    # contour-top convention, the caricature proportions, the same short necks and clothes
+    # demo draws transfer's world at a smaller size: the real annotators' contour-top convention,
+    # the caricature proportions, the same short necks and clothes, the fringes
     world = {}
     for cfg in (demo, transfer):
         knobs = {k: v for k, v in OmegaConf.to_container(cfg.data.synthetic).items()
@@ -121,12 +123,12 @@ def test_demo_uses_the_transfer_world_and_augmentation_at_a_smaller_budget(tmp_p
         world[cfg.task_name] = merge_settings(knobs)  # knobs the generator knows
     assert world["demo"] == world["transfer"]
     assert world["demo"]["contour_top"] == "eye_corner" and world["demo"]["body"]["collar"] > 0
-    assert world["demo"]["fringe"]["p"] == 0.5  # since 2026-12-18 (docs/sim2real.md)
+    assert world["demo"]["fringe"]["p"] == 0.5
     ex = world["demo"]["exaggeration"]
     assert ex["artist"]["proportions"] > 0 and ex["augmented"]["proportions"] > 0
     assert demo.data.synthetic.num_samples < transfer.data.synthetic.num_samples
     # both train with context masks and recommend masked refinement to the Predictor: demo one pass,
-    # transfer (since the fourteenth landing) up to six, until the crop settles
+    # transfer up to six, until the crop settles
     for cfg in (demo, transfer):
         assert cfg.data.augment.context_p > 0
     assert check_refine(OmegaConf.to_container(demo.model.predict_refine)) == {"passes": 1, "context": 1.0, "tol": None}
@@ -145,6 +147,29 @@ def test_demo_uses_the_transfer_world_and_augmentation_at_a_smaller_budget(tmp_p
                          node["decay_from"]) == 1.0
         assert lr_factor(total - 1, total, node["kind"], node["warmup_steps"], node["final_ratio"],
                          node["decay_from"]) == pytest.approx(node["final_ratio"])
+
+
+def test_demo_and_transfer_share_one_world_preset(tmp_path):
+    """The sim-to-real world is defined once (conf/data/sim2real.yaml): both recipes pick it, set
+    nothing of the world but its size, and compose to the same data.synthetic block."""
+    from omegaconf import OmegaConf
+
+    demo = compose_cfg(["+experiment=demo"], tmp_path)
+    transfer = compose_cfg(["+experiment=transfer"], tmp_path)
+    assert demo.hydra.runtime.choices.data == transfer.hydra.runtime.choices.data == "sim2real"
+    conf = Path(__file__).resolve().parents[2] / "src/cariface/conf"
+    for name in ("demo", "transfer"):
+        assert set(OmegaConf.load(conf / "experiment" / f"{name}.yaml").data.synthetic) == {"num_samples"}
+
+    def world(cfg):
+        return {k: v for k, v in OmegaConf.to_container(cfg.data.synthetic).items() if k != "num_samples"}
+
+    preset = OmegaConf.load(conf / "data" / "sim2real.yaml")
+    assert world(demo) == world(transfer) == OmegaConf.to_container(preset.synthetic)
+    for key in ("image_size", "crop_jitter", "crop_scale_jitter"):
+        assert demo.data[key] == transfer.data[key] == preset[key]
+    for key in ("style_p", "rotate"):
+        assert demo.data.augment[key] == transfer.data.augment[key] == preset.augment[key]
 
 
 def test_experiment_settings_reads_a_recipes_world(tmp_path):

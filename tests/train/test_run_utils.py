@@ -48,6 +48,11 @@ def test_resume_checkpoint_rules(tmp_path):
     torch.save({"global_step": 3}, last)
     assert resume_checkpoint(None, "auto", tmp_path) == str(last)
     assert resume_checkpoint(str(last), None, "/elsewhere") == str(last)
+    start = tmp_path / "start.ckpt"
+    torch.save({"global_step": 1}, start)
+    assert resume_checkpoint(str(start), None, tmp_path) == str(start)
+    # a rerun of a job that started from ckpt_path goes on from its own last.ckpt
+    assert resume_checkpoint(str(start), "auto", tmp_path) == str(last)
     with pytest.raises(FileNotFoundError, match="ckpt_path"):
         resume_checkpoint(str(tmp_path / "missing.ckpt"), None, tmp_path)
     with pytest.raises(ValueError, match="resume"):

@@ -56,7 +56,7 @@ def test_table2_methods_train_and_tabulate(tmp_path):
             assert saved.get(key) is not None and math.isfinite(saved[key]), (name, key)
         if name in ("table2_drpca", "table2_vpca", "table2_lpca"):
             # the fixed basis was built from the training split and is not trained
-            assert model.decoder.basis.abs().sum() > 0 and not list(model.decoder.parameters())
+            assert model.net.decoder.basis.abs().sum() > 0 and not list(model.net.decoder.parameters())
         if name == "table2_lpca":
             assert "test/vertex_rmse" not in saved  # no mesh, no vertex figure
         (out / ".hydra").mkdir(exist_ok=True)  # what a Hydra multirun leaves next to each job
@@ -85,7 +85,7 @@ def test_ert_predictor_is_cached(tmp_path):
 
 def test_fixed_drpca_map_is_the_pca(tmp_path):
     """DR-PCA's decoder output is mean + code @ (components * sqrt(variance)), nothing learned in between."""
-    from cariface.eval.representations import FixedDRPCAModule
+    from cariface.model.baselines.modules import FixedDRPCAModule
     from cariface.utils.testing import tiny_template
 
     m = FixedDRPCAModule(template="toy", template_obj=tiny_template(), shape_dim=3, image_size=32,
@@ -97,4 +97,4 @@ def test_fixed_drpca_map_is_the_pca(tmp_path):
     m.init_decoder_from_pca(mean.numpy(), comp.numpy(), var.numpy())
     code = torch.randn(2, 3, generator=g)
     want = mean + code.double() @ (comp * var.sqrt()[:, None])
-    assert torch.allclose(m.decoder(code).double().reshape(2, -1), want, atol=1e-5)
+    assert torch.allclose(m.net.decoder(code).double().reshape(2, -1), want, atol=1e-5)

@@ -118,7 +118,8 @@ def payload(tmp_path, monkeypatch):
 
 def test_payload_does_not_run_in_load_module_or_predictor(payload):
     from cariface.api import Predictor
-    from cariface.model.checkpoint import load_checkpoint, load_module
+    from cariface.model.checkpoint import load_checkpoint
+    from cariface.model.module_classes import load_module
 
     ckpt, marker = payload
     for load in (safe_torch_load, load_checkpoint, load_module, Predictor.from_checkpoint,
@@ -152,8 +153,8 @@ def test_payload_does_not_run_on_train_resume_or_evaluate(payload, tmp_path):
 
 def test_hparams_targets_are_allow_listed(tmp_path):
     """A checkpoint's optimizer _target_ must name a torch.optim class; no other _target_ is accepted."""
-    from cariface.model.checkpoint import load_module
-    from cariface.utils.targets import build_optimizer, check_no_targets, module_class
+    from cariface.model.module_classes import load_module, module_class
+    from cariface.utils.targets import build_optimizer, check_no_targets
 
     p = [torch.zeros(2, requires_grad=True)]
     opt = build_optimizer({"_target_": "torch.optim.Adam", "_partial_": True, "lr": 0.5, "betas": [0.8, 0.9]}, p)

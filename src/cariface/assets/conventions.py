@@ -22,6 +22,8 @@ import dataclasses
 
 import numpy as np
 
+from cariface.assets.build import row_candidates
+
 CONTOUR_TOPS = ("template", "eye_corner")
 _SUFFIX = "+eye_corner"
 _TOP = (0, 1, 2)  # image-left side; their mirrors 16, 15, 14 follow
@@ -59,9 +61,7 @@ def eye_corner_contour(template):
             raise ValueError(f"template {template.name!r} has no grid row {want} on the side of landmark {j}")
         lm[j] = pool[np.argmin(np.abs(cols[pool] - cols[lm[j]]))]
         lm[16 - j] = mirror[lm[j]]
-    # the built-in template's candidate rule; imported here as the builder pulls in scipy and matplotlib
-    from cariface.assets.build import row_candidates
-
+    # the built-in template's candidate rule
     cand = np.asarray(template.contour_candidates, dtype=np.int64).copy()
     for j in (*_TOP, *(16 - j for j in _TOP)):
         v = int(lm[j])

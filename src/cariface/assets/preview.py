@@ -1,6 +1,9 @@
 """A picture of a template: frontal and side views with landmarks and silhouette candidates.
 
     python -m cariface.assets.preview docs/img/template.png docs/img/face_model_samples.png
+
+Not a Hydra app: like the scripts in ``benchmarks/`` it redraws a figure of the docs from
+two output paths and has no options.
 """
 
 from __future__ import annotations
@@ -9,7 +12,10 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from matplotlib.collections import LineCollection, PolyCollection
+from matplotlib.figure import Figure  # no pyplot: leaves the user's backend alone
 
+from cariface.assets import load_face_model
 from cariface.geometry.normals import face_normals
 
 
@@ -19,8 +25,6 @@ def shaded(ax, vertices: np.ndarray, faces: np.ndarray, yaw_deg: float = 0.0, pi
     vertices: (V, 3) template units; faces: (F, 3), counter-clockwise seen from outside.
     Painter's algorithm (far triangles first); back faces are skipped.
     """
-    from matplotlib.collections import PolyCollection
-
     a, b = np.deg2rad(yaw_deg), np.deg2rad(pitch_deg)
     ry = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
     rx = np.array([[1, 0, 0], [0, np.cos(b), -np.sin(b)], [0, np.sin(b), np.cos(b)]])
@@ -45,9 +49,6 @@ def plot_template(tpl, path: str | Path, title: str | None = None) -> Path:
     Wireframe edges grey, landmark vertices red (ids printed for 0, 8, 16, 36, 45, 48, 54),
     contour candidate rows blue with their back end marked by a square.
     """
-    from matplotlib.collections import LineCollection
-    from matplotlib.figure import Figure  # no pyplot: leaves the user's backend alone
-
     v, f = tpl.vertices, tpl.faces
     edges = np.unique(np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1), axis=0)
     fig = Figure(figsize=(20, 8))
@@ -81,8 +82,6 @@ def plot_samples(face_model, path: str | Path, seed: int = 0) -> Path:
 
     Each panel is a shaded frontal view; the title names the coefficient.
     """
-    from matplotlib.figure import Figure
-
     nid, nexp = len(face_model.id_std), len(face_model.exp_std)
     cases = [("mean", np.zeros(nid), np.zeros(nexp))]
     for k in (0, 1):
@@ -111,8 +110,6 @@ def plot_samples(face_model, path: str | Path, seed: int = 0) -> Path:
 def main(argv: list[str] | None = None) -> None:
     """``python -m cariface.assets.preview [template.png [samples.png]]``."""
     argv = sys.argv[1:] if argv is None else argv
-    from cariface.assets import load_face_model
-
     fm = load_face_model()
     print(plot_template(fm.template, argv[0] if argv else "template.png"))
     if len(argv) > 1:

@@ -2,6 +2,9 @@
 
     python -m cariface.assets.stats            # the built-in model
     python -m cariface.assets.stats FOLDER     # a template folder / .obj (mesh figures only)
+
+Not a Hydra app: like the scripts in ``benchmarks/`` it prints the figures of a doc from
+one optional path and has no options.
 """
 
 from __future__ import annotations
@@ -9,6 +12,8 @@ from __future__ import annotations
 import sys
 
 import numpy as np
+
+from cariface.assets import load_face_model, load_template
 
 
 def triangle_angles_deg(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -68,12 +73,8 @@ def model_stats(fm) -> dict:
 def main(argv: list[str] | None = None) -> None:
     argv = sys.argv[1:] if argv is None else argv
     if argv:
-        from cariface.assets.templates import load_template
-
         stats = mesh_stats(load_template(argv[0]))
     else:
-        from cariface.assets import load_face_model
-
         stats = model_stats(load_face_model())
     for k, val in stats.items():
         print(f"{k}: {val}")

@@ -18,6 +18,8 @@ from collections.abc import Mapping
 
 from cariface.geometry.template import Template, read_template, template_from_tensors
 
+from .face_model import load_face_model
+
 BUILTIN = "bfm"
 
 
@@ -33,8 +35,6 @@ def load_template(spec: Template | str | os.PathLike | Mapping = BUILTIN) -> Tem
     if isinstance(spec, Mapping):
         return template_from_tensors(spec)
     if isinstance(spec, str) and spec == BUILTIN:
-        from .face_model import load_face_model
-
         return load_face_model().template
     if not isinstance(spec, (str, os.PathLike)) or not str(spec):
         raise ValueError(f"template spec must be a Template, 'bfm', a folder or .obj path, or a checkpoint "

@@ -12,6 +12,21 @@ key on purpose. After testing, the tested weights are scored at each of
 recommends refinement passes (``model.predict_refine``), the sweep is scored again
 the way the Predictor runs it by default (``real_test/refined/s1.2/nme_iod`` ...).
 
+When the real folder holds reference meshes (``alive/``, :mod:`cariface.eval.mesh3d`), the
+predicted meshes are scored against them too, beside the 2D figures: ``real/mesh_lm3d``
+(inner 3D landmark error after a similarity on the inner landmarks), ``real/mesh_lm3d_all``
+(contour included), ``real/mesh_surface`` (reference face region to our surface), each also
+``..._mean_shape`` for the template's mean shape, ``real/mesh_lm3d_ratio``,
+``real/mesh_closer_than_mean`` (images where ours is closer), ``real/mesh_num_images`` and
+``real/mesh_num_skipped`` (pictures without a reference); after testing the same under
+``real_test/s<scale>/`` for the one-pass sweep (the refined sweep scores landmarks only).
+Units: the reference's outer-eye-corner distance (docs/metrics.md).
+
+Where the folder is: an absolute path as it is; a relative one (the default
+``../shared/reference/caricature_data_dev``, or ``$CARIFACE_REAL_DEV``) in the current
+directory, else relative to the repository's root (:func:`cariface.eval.real_mesh.resolve_folder`),
+so a run started from any directory finds the shared folder beside the checkout.
+
 A missing folder is logged once and the callback does nothing (the package never
 needs the real set at run time).
 """
@@ -19,7 +34,6 @@ needs the real set at run time).
 from __future__ import annotations
 
 import logging
-from pathlib import Path
 
 import lightning as L
 import numpy as np
@@ -31,19 +45,25 @@ class RealTransfer(L.Callback):
     """Real-transfer figures beside the synthetic validation.
 
     Args:
-        folder: Caricature-Data folder; relative paths are taken from the current directory.
-            None or absent: the callback is off.
+        folder: Caricature-Data folder; a relative path is looked up in the current directory,
+            then in the repository's root (module docstring). None or absent: the callback is off.
         crop_scale: crop side / larger side of the landmark box during validation (Predictor's 1.2).
         test_scales: crop scales scored after testing (the crop-scale sweep).
         prefix: key prefix of the validation figures.
         max_images: score only the first this many images (sorted by name); None: all.
         batch_size: images per forward pass.
+        mesh_reference: reference meshes for the ``mesh_*`` figures: "auto" (``folder/alive`` when
+            it is there), a folder, or None (off).
     """
 
     def __init__(self, folder: str | None = None, crop_scale: float = 1.2,
                  test_scales=(1.0, 1.2, 1.4), prefix: str = "real/", max_images: int | None = None,
-                 batch_size: int = 16):
-        self.folder = Path(folder) if folder else None
+                 batch_size: int = 16, mesh_reference: str | None = "auto"):
+        from cariface.eval.real_mesh import resolve_folder
+
+        self.folder = resolve_folder(folder)
+        self.mesh_reference = mesh_reference
+        self._mesh_scorer = None  # MeshScorer, read on first use; False: no references
         self.crop_scale = float(crop_scale)
         self.test_scales = tuple(float(s) for s in (test_scales or ()))
         self.prefix = str(prefix)
@@ -55,6 +75,9 @@ class RealTransfer(L.Callback):
         self.test_metrics: dict[str, float] = {}
         self.test_errors: dict[float, np.ndarray] = {}
         self.test_errors_refined: dict[float, np.ndarray] = {}
+        self.mesh_rows: list = []  # the last validation's MeshRow per scored picture
+        self.last_mesh_rows: list = []  # those of the last _score call
+        self.test_mesh_rows: dict[float, list] = {}
 
     @property
     def active(self) -> bool:
@@ -64,6 +87,27 @@ class RealTransfer(L.Callback):
             log.warning("RealTransfer: no real folder at %s; real/* figures are off", self.folder)
             self._warned = True
         return False
+
+    def mesh_scorer(self):
+        """The :class:`~cariface.eval.real_mesh.MeshScorer` of the real folder's references, or None.
+
+        A named reference folder that is missing or malformed is an error; an ``alive/`` found by
+        "auto" that cannot be read is logged and the mesh figures are off."""
+        if self._mesh_scorer is None:
+            from cariface.eval.real_mesh import MeshScorer, reference_folder
+
+            where = reference_folder(self.folder, self.mesh_reference)
+            self._mesh_scorer = False
+            if where is not None:
+                try:
+                    self._mesh_scorer = MeshScorer(where)
+                except (OSError, ValueError) as exc:
+                    if str(self.mesh_reference) != "auto":
+                        raise
+                    log.warning("RealTransfer: reference meshes in %s not read (%s); real/mesh_* are off", where, exc)
+            log.info("RealTransfer: %s", f"mesh figures against {where}" if self._mesh_scorer else
+                     "no reference meshes; real/mesh_* are off")
+        return self._mesh_scorer or None
 
     def _set(self, pl_module, scale: float):
         from cariface.eval.transfer import load_real_set
@@ -76,7 +120,8 @@ class RealTransfer(L.Callback):
     def _score(self, pl_module, scale: float, prefix: str, refine: tuple | None = None
                ) -> tuple[dict[str, float], np.ndarray]:
         """Figures and per-image NME iod at one crop scale; ``refine``: None (one pass) or
-        (input spec, original pictures, passes, context, tol) for the Predictor's refinement."""
+        (input spec, original pictures, passes, context, tol) for the Predictor's refinement.
+        One-pass figures include the ``mesh_*`` ones when there are references (:attr:`last_mesh_rows`)."""
         import torch
 
         from cariface.eval.metrics import landmark_errors
@@ -93,9 +138,20 @@ class RealTransfer(L.Callback):
                     spec, originals, passes, context, tol = refine
                     pred = refined_predictions(pl_module, spec, real, originals, passes, context, self.batch_size,
                                                refine_tol=tol)
+            figs = real_figures(pred, real.gt, prefix)
+            self.last_mesh_rows = []
+            scorer = self.mesh_scorer() if refine is None else None
+            if scorer is not None:
+                from cariface.eval.real_mesh import predict_meshes, rows_figures
+
+                with torch.no_grad():
+                    verts, ids = predict_meshes(pl_module, real.images, self.batch_size)
+                tpl = pl_module.template
+                self.last_mesh_rows, skipped = scorer.score(real.names, verts, ids, np.asarray(tpl.faces), tpl)
+                figs.update(rows_figures(self.last_mesh_rows, prefix, skipped))
         finally:
             pl_module.train(was_training)
-        return real_figures(pred, real.gt, prefix), landmark_errors(pred, real.gt)["nme_iod"]
+        return figs, landmark_errors(pred, real.gt)["nme_iod"]
 
     def _sweep(self, pl_module, prefix: str, errors: dict, how: str, refine: tuple | None = None) -> None:
         """Score every test scale into ``test_metrics`` (``<prefix>s1.2/...``, ``<prefix>scale_spread``)
@@ -104,6 +160,8 @@ class RealTransfer(L.Callback):
         for s in self.test_scales:
             figs, errors[s] = self._score(pl_module, s, f"{prefix}s{s:g}/", refine)
             self.test_metrics.update(figs)
+            if self.last_mesh_rows:
+                self.test_mesh_rows[s] = self.last_mesh_rows
             vals.append(figs[f"{prefix}s{s:g}/nme_iod"])
         self.test_metrics[f"{prefix}scale_spread"] = float(max(vals) - min(vals))
         log.info("real transfer after test, %s: %s (NME iod by first crop scale)", how,
@@ -112,19 +170,19 @@ class RealTransfer(L.Callback):
     @staticmethod
     def _scores(pl_module) -> bool:
         # the mesh networks only: the ERT row of Table 2 has no forward pass to crop for
-        return hasattr(pl_module, "predict_eval_landmarks")
+        return hasattr(pl_module, "net")
 
     def on_validation_epoch_end(self, trainer, pl_module) -> None:
         if trainer.sanity_checking or not self.active or not self._scores(pl_module):
             return
         figs, _ = self._score(pl_module, self.crop_scale, self.prefix)
-        self.metrics = figs
+        self.metrics, self.mesh_rows = figs, self.last_mesh_rows
         pl_module.log_dict(figs, batch_size=len(self._sets[self.crop_scale].names))
 
     def on_test_epoch_end(self, trainer, pl_module) -> None:
         if not self.active or not self._scores(pl_module):
             return
-        self.test_metrics, self.test_errors, self.test_errors_refined = {}, {}, {}
+        self.test_metrics, self.test_errors, self.test_errors_refined, self.test_mesh_rows = {}, {}, {}, {}
         if not self.test_scales:
             return
         self._sweep(pl_module, "real_test/", self.test_errors, "one pass")

@@ -13,7 +13,11 @@ Into ``output_dir`` (the run directory):
 ``bias.png``            the shared per-landmark error (mean signed error, inter-ocular
                         units) of the synthetic test images, as arrows;
 ``test_grid.png``       test crops with GT (green) and predicted (red)
-                        landmarks and the projected mesh.
+                        landmarks and the projected mesh;
+``test_mesh_per_image.csv``  when the tested folder has reference meshes (``alive/``, or the
+                        ``mesh_reference`` folder): per picture with a reference, the 3D scores
+                        of our mesh and of the mean shape (:mod:`cariface.eval.mesh3d`), whose
+                        means are ``test/mesh_*`` in metrics.json (docs/metrics.md).
 Figures come from :mod:`cariface.eval`; the module collects predictions in
 ``pl_module.test_outputs`` (see ``CariFaceModule.on_test_epoch_end``).
 """
@@ -80,6 +84,9 @@ class TestReport(L.Callback):
         extra: additional flat metrics to store; ``ckpt_path`` (the tested checkpoint,
             ``trainer.ckpt_path``) and ``global_step`` (when the trainer has trained) are
             added unless given here.
+        mesh_reference: reference meshes for ``test/mesh_*``: "auto" (``alive/`` in the data
+            module's root, when there), a folder, or None (off). The meshes of the test pictures
+            that have a reference are predicted again, batch by batch, and scored against it.
 
     The test metrics are computed here once, over the whole split (the module only
     collects predictions), stored in :attr:`metrics` and sent to the trainer's loggers.
@@ -88,14 +95,59 @@ class TestReport(L.Callback):
     __test__ = False  # not a pytest class
 
     def __init__(self, output_dir: str | None = None, auc_threshold=None, failure_threshold=None,
-                 ced_threshold: float | None = None, grid_images: int = 16, extra: dict | None = None):
+                 ced_threshold: float | None = None, grid_images: int = 16, extra: dict | None = None,
+                 mesh_reference: str | None = "auto"):
         self.output_dir = output_dir
         self.auc_threshold = to_plain(auc_threshold)
         self.failure_threshold = to_plain(failure_threshold)
         self.ced_threshold = None if ced_threshold is None else float(ced_threshold)
         self.grid_images = int(grid_images)
         self.extra = dict(to_plain(extra) or {})
+        self.mesh_reference = mesh_reference
         self.metrics: dict[str, float] = {}
+        self._mesh_scorer = None
+        self._mesh_rows: list = []
+        self._mesh_skipped = 0
+        self.mesh_rows: list = []  # the last test's MeshRow per scored picture, in name order
+
+    def on_test_start(self, trainer, pl_module) -> None:
+        from cariface.eval.real_mesh import MeshScorer, can_give_meshes, reference_folder
+
+        self._mesh_scorer, self._mesh_rows, self._mesh_skipped, self.mesh_rows = None, [], 0, []
+        if not can_give_meshes(pl_module):
+            return
+        dm = getattr(trainer, "datamodule", None)
+        # the folder as given (a synthetic data module would build its dataset on asking for `root`)
+        root = getattr(dm, "_root", None) if hasattr(dm, "_root") else getattr(dm, "root", None)
+        where = reference_folder(root, self.mesh_reference)
+        if where is not None:
+            self._mesh_scorer = MeshScorer(where)
+            log.info("TestReport: test meshes scored against the references in %s", where)
+
+    def on_test_batch_end(self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0) -> None:
+        if self._mesh_scorer is None or "image" not in batch:
+            return
+        from cariface.eval.real_mesh import predict_meshes
+
+        names = [str(n) for n in batch.get("name", [])]
+        sel = [i for i, n in enumerate(names) if self._mesh_scorer.has(n)]
+        self._mesh_skipped += len(names) - len(sel)
+        if not sel:
+            return
+        verts, ids = predict_meshes(pl_module, batch["image"][sel])
+        tpl = pl_module.template
+        rows, _ = self._mesh_scorer.score([names[i] for i in sel], verts, ids, np.asarray(tpl.faces), tpl)
+        self._mesh_rows.extend(rows)
+
+    def on_test_epoch_end(self, trainer, pl_module) -> None:
+        if self._mesh_scorer is None:
+            return
+        from cariface.utils.distributed import gather_objects
+
+        rows = [r for share in gather_objects(self._mesh_rows) for r in share]
+        self._mesh_skipped = int(sum(gather_objects(self._mesh_skipped)))
+        self.mesh_rows = sorted({r.name: r for r in rows}.values(), key=lambda r: r.name)  # once per picture
+        self._mesh_rows = []
 
     def on_test_end(self, trainer, pl_module) -> None:
         if not trainer.is_global_zero:
@@ -121,6 +173,13 @@ class TestReport(L.Callback):
             write_metrics_json(out / "metrics.json", self.metrics)
             return
         metrics, cols = test_figures(outputs, self.auc_threshold, self.failure_threshold)
+        if self._mesh_scorer is not None:
+            from cariface.eval.real_mesh import rows_columns, rows_figures
+
+            metrics.update(rows_figures(self.mesh_rows, "test/", self._mesh_skipped))
+            if self.mesh_rows:
+                write_per_image_csv(out / "test_mesh_per_image.csv", [r.name for r in self.mesh_rows],
+                                    rows_columns(self.mesh_rows))
         real = next((cb for cb in trainer.callbacks if hasattr(cb, "test_errors")), None)
         if real is not None:  # the RealTransfer callback's crop-scale sweep of the tested weights
             metrics.update(real.test_metrics)

@@ -4,7 +4,7 @@
 ckpt_path: ???
 out: ???
 opset: 17
-dtype: float32             # of the constant solve rows (float64: about 1e-5 px closer, much slower in ONNX Runtime)
+dtype: float32             # of the constant solve rows (float64: closer to torch, much slower in ONNX Runtime; docs/predict.md)
 check: true                # run ONNX Runtime on a random batch and compare with the torch path
 
 hydra:

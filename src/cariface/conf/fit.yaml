@@ -12,7 +12,7 @@ progress: true
 fit:                       # cariface.fit.solver.fit_landmarks options
   regulariser: null        # null: DEFAULT_REGULARISER of the model (docs/fitting.md)
   silhouette: true
-  max_iter: 10             # DR: 0.67 s/face at 0.41 px RMSE (20: 1.34 s, 0.39 px; docs/fitting.md)
+  max_iter: 10             # Levenberg-Marquardt iterations at most (speed against accuracy: docs/fitting.md)
   rtol: 1.0e-6
 reference: null            # builtin_reference_set options for model=dr (null: n = 100 at +-3 sd)
 data:

@@ -6,7 +6,7 @@ ckpt_path: ???
 input: ???                 # an image file or a folder of images (jpg, png, webp, bmp, tif)
 out: ???                   # output folder
 detector: accurate         # accurate (BlazeFace, then the CNN, then HOG; without the CNN weights: HOG, HOG retry) |
-                           # auto (BlazeFace, HOG, HOG retry, CNN if installed) | blazeface (about 5 ms) | dlib_hog |
+                           # auto (BlazeFace, HOG, HOG retry, CNN if installed) | blazeface | dlib_hog |
                            # dlib_mmod | opencv_haar | none (whole image); docs/predict.md
 refine_passes: null        # re-crops from the predicted landmarks after the first pass (null: the checkpoint's
                            # model.predict_refine, 0 for checkpoints without one; docs/predict.md)

@@ -20,7 +20,7 @@ artist_fraction: 0.75      # domain mix: "artist" (strong exaggeration, stylised
 basis_cache: true          # keep the encoded basis DRs under $CARIFACE_CACHE/synth (faster start-up); changes no sample
 workers: 1                 # processes (each with its own GL context); does not change any sample
 batch_size: 64             # shapes decoded per sparse solve (fixed chunks of indices)
-image_format: jpg          # jpg (like the release) | png (lossless, about 2 ms slower per sample)
+image_format: jpg          # jpg (like the release) | png (lossless, slower to write)
 jpeg_quality: 95           # cv2 JPEG quality 1-100 (image_format=jpg)
 png_compression: 1         # cv2 PNG level 0-9 (image_format=png)
 encode: basis              # basis: blend per-basis DRs (fast) | exact: encode every sampled face

@@ -17,7 +17,7 @@ task_name: train
 seed: 0
 template: bfm              # shared by data and model: "bfm", a CaricatureFace folder, a mean_face.obj path
 ckpt_path: null            # resume training from this checkpoint
-resume: null               # auto: resume from <run dir>/checkpoints/last.ckpt when it exists
+resume: null               # auto: resume from <run dir>/checkpoints/last.ckpt when it exists, skip a finished job; null: auto in a multirun
 train: true
 test: true                 # after training, test the test_ckpt checkpoint
 test_ckpt: best            # best (chosen on val/nme_iod; demo) | last (the paper's fixed-length protocol)

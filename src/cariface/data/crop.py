@@ -22,6 +22,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from .formats import FaceOutsideImageError
+
 BORDERS = {"replicate": cv2.BORDER_REPLICATE, "constant": cv2.BORDER_CONSTANT, "reflect": cv2.BORDER_REFLECT_101}
 
 
@@ -82,8 +84,6 @@ def check_face_in_image(box_xyxy, crop: np.ndarray, height: int, width: int, wha
     Raises:
         FaceOutsideImageError (a ValueError): the box does not overlap the image at all.
     """
-    from .formats import FaceOutsideImageError
-
     x_min, y_min, x_max, y_max = (float(v) for v in np.asarray(box_xyxy, dtype=np.float64).reshape(4))
     lo, hi_x, hi_y = -0.5, width - 0.5, height - 0.5  # image extent: pixel centres at integers
     if x_max < lo or y_max < lo or x_min > hi_x or y_min > hi_y:

@@ -10,7 +10,7 @@ import numpy as np
 from torch.utils.data import DataLoader
 
 from cariface.geometry.landmarks import IBUG68_FLIP
-from cariface.utils.distributed import eval_sampler, world_size
+from cariface.utils.distributed import DropPadding, PaddedSet, eval_sampler, world_size
 from cariface.utils.run import to_plain
 
 from .dataset import CariDataset, SampleOptions, collate_samples
@@ -316,6 +316,9 @@ class CariDataModule(L.LightningDataModule):
         # Under DDP each rank scores its own share of an evaluation split, no sample twice
         # (Lightning keeps a distributed sampler it is given; training keeps its default).
         sampler = None if train else eval_sampler(ds)
+        collate = collate_samples
+        if sampler is not None and sampler.padded:  # a split smaller than the group: this rank gets no sample
+            ds, collate = PaddedSet(ds), DropPadding(collate_samples)
         return DataLoader(
             ds,
             batch_size=bs,
@@ -328,7 +331,7 @@ class CariDataModule(L.LightningDataModule):
             persistent_workers=self.num_workers > 0,
             pin_memory=self.pin_memory,
             worker_init_fn=_worker_init if self.num_workers > 0 else None,
-            collate_fn=collate_samples,
+            collate_fn=collate,
         )
 
     def train_dataloader(self) -> DataLoader:

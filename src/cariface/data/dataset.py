@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from torch.utils.data import Dataset
+from torch.utils.data import Dataset, default_collate
 
 from .context import random_context_mask
 from .crop import (MOSTLY_OUTSIDE, border_flag, check_face_in_image, crop_from_landmarks, crop_full_image,
@@ -216,8 +216,6 @@ def collate_samples(items: list) -> dict:
         the batch dict of the loaded samples (no ``image`` key when none loaded) plus
         ``skipped``: list of ``{"name", "reason", "detail"}`` dicts (only when some were left out).
     """
-    from torch.utils.data import default_collate
-
     good = [it for it in items if not isinstance(it, SkippedSample)]
     batch = default_collate(good) if good else {}
     skipped = [{"name": it.name, "reason": it.reason, "detail": it.detail}

@@ -25,8 +25,10 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from PIL import Image, UnidentifiedImageError
 
 from cariface.geometry.landmarks import NUM_LANDMARKS
+from cariface.geometry.template import read_obj
 from cariface.utils.files import atomic_path
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
@@ -104,8 +106,6 @@ def read_image(path: str | Path) -> np.ndarray:
 
 
 def _read_with_pil(path: Path) -> np.ndarray:
-    from PIL import Image, UnidentifiedImageError
-
     try:
         with Image.open(path) as im:
             im.load()
@@ -201,10 +201,6 @@ def read_vertices(path: str | Path, num_vertices: int | None = None) -> np.ndarr
     if not path.is_file():
         raise FileNotFoundError(f"vertex file not found: {path}")
     if path.suffix.lower() == ".obj":
-        try:
-            from cariface.geometry.template import read_obj
-        except ImportError as err:  # pragma: no cover - until the template I/O lands
-            raise BadSampleError(f"cannot read {path}: cariface.geometry.template.read_obj unavailable") from err
         try:
             v = np.asarray(read_obj(path)[0], dtype=np.float64)
         except (ValueError, OSError) as err:

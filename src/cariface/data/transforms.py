@@ -16,8 +16,8 @@ shift of the image leave them unchanged; only the flip changes them.
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
+from typing import TYPE_CHECKING
 
-import albumentations as A
 import cv2
 import numpy as np
 import torch
@@ -26,6 +26,9 @@ from cariface.geometry.landmarks import flip_landmarks
 from cariface.utils import imagenet
 
 from .crop import border_flag
+
+if TYPE_CHECKING:
+    import albumentations as A
 
 IMAGENET_MEAN = np.array(imagenet.IMAGENET_MEAN, dtype=np.float32)
 IMAGENET_STD = np.array(imagenet.IMAGENET_STD, dtype=np.float32)
@@ -109,6 +112,12 @@ def build_augmentation(cfg: AugmentConfig, seed: int | None = None) -> A.Compose
     """
     if not cfg.enabled:
         return None
+    # albumentations (and the styles built on it) cost about a second of start-up, and the
+    # prediction path imports this module for to_tensor: imported where a pipeline is built
+    import albumentations as A
+
+    from .styles import ArtStyle
+
     border = border_flag(cfg.border)
     ops = []
     if cfg.affine_p > 0:
@@ -123,8 +132,6 @@ def build_augmentation(cfg: AugmentConfig, seed: int | None = None) -> A.Compose
             )
         )
     if cfg.style_p > 0:  # before the colour jitter, so re-drawn crops get jittered colours too
-        from .styles import ArtStyle
-
         ops.append(ArtStyle(cfg.styles, p=cfg.style_p))
     if cfg.color_p > 0:
         ops.append(

@@ -6,13 +6,15 @@
     boxes = det.detect(rgb)                  # (N, 5) [x_min, y_min, x_max, y_max, score], best first
     crop_box = det.calibration.landmark_box(boxes[0, :4])   # where the 68 landmarks are expected
 
-See :mod:`cariface.detect.detectors`, :mod:`cariface.detect.blazeface` and :mod:`cariface.detect.calibration`.
+See :mod:`cariface.detect.interface`, :mod:`cariface.detect.detectors`, :mod:`cariface.detect.blazeface` and
+:mod:`cariface.detect.box_calibration` (fitted by ``python -m cariface.detect.calibrate_on_synthetic``).
 """
 
 from .blazeface import BlazeFace, find_blazeface_model
-from .calibration import BoxCalibration, fit_calibration
-from .detectors import (DETECTORS, DetectorChain, DlibHOG, DlibMMOD, FaceDetector, OpenCVHaar, StagedDetection,
-                        accurate_chain, auto_chain, find_mmod_model, make_detector)
+from .box_calibration import BoxCalibration, fit_calibration
+from .detectors import (DETECTORS, DetectorChain, DlibHOG, DlibMMOD, OpenCVHaar, StagedDetection, accurate_chain,
+                        auto_chain, find_mmod_model, make_detector)
+from .interface import FaceDetector
 
 __all__ = ["BlazeFace", "BoxCalibration", "DETECTORS", "DetectorChain", "DlibHOG", "DlibMMOD", "FaceDetector",
            "OpenCVHaar", "StagedDetection", "accurate_chain", "auto_chain", "find_blazeface_model", "find_mmod_model",

@@ -8,9 +8,8 @@ offset box and six keypoints in 128-px units. Boxes above a score threshold are
 merged by weighted non-maximum suppression (overlapping boxes averaged, weighted
 by their scores), as MediaPipe does.
 
-On the 25 development caricatures it puts one box on every face in about 5 ms
-per image (docs/predict.md), where dlib's HOG detector misses three and its CNN
-detector two at seconds per image.
+On the development caricatures it finds every face, fast, where dlib's HOG and CNN
+detectors miss some at far higher cost (docs/predict.md has the figures).
 """
 
 from __future__ import annotations
@@ -21,7 +20,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .calibration import BoxCalibration
+from .box_calibration import BoxCalibration
+from .interface import check_rgb
 
 BLAZEFACE_FILE = "face_detection_short_range.tflite"
 BLAZEFACE_ENV = "CARIFACE_BLAZEFACE_MODEL"
@@ -30,7 +30,7 @@ INPUT_SIDE = 128
 # the three stride-16 layers sharing one grid.
 ANCHOR_GRIDS = ((16, 2), (8, 6))
 
-# Fitted with `python -m cariface.detect.calibrate --detector blazeface` on 300 synthetic caricatures of the
+# Fitted with `python -m cariface.detect.calibrate_on_synthetic detector=blazeface` on 300 synthetic caricatures of the
 # demo set (docs/predict.md has the command and the run), never on the real ones.
 BLAZEFACE_CALIBRATION = BoxCalibration(dx=-0.009, dy=0.075, scale=1.093, fitted_on=278)
 
@@ -121,7 +121,7 @@ class BlazeFace:
 
     def __init__(self, model: str | Path | None = None, threshold: float = 0.5, iou: float = 0.3,
                  calibration: BoxCalibration | None = None, threads: int = 1, name: str | None = None):
-        try:
+        try:  # optional: ai-edge-litert has wheels for Linux and Apple-silicon macOS only (the chains skip this stage)
             import ai_edge_litert.interpreter  # noqa: F401
         except ImportError as exc:
             raise ImportError("the blazeface face detector needs TensorFlow Lite: pip install ai-edge-litert") from exc
@@ -139,7 +139,7 @@ class BlazeFace:
     def _runner(self):
         # one interpreter per process: predict_folder detects in forked DataLoader workers
         if self._interp is None or self._pid != os.getpid():
-            from ai_edge_litert.interpreter import Interpreter
+            from ai_edge_litert.interpreter import Interpreter  # optional dependency (see __init__)
 
             try:
                 it = Interpreter(model_path=str(self.model_path), num_threads=self.threads)
@@ -161,9 +161,7 @@ class BlazeFace:
             (896, 16) raw regressors (128-px units), (896,) scores (0-1), the padded square's side px,
             and the image's (x, y) offset px in that square.
         """
-        from .detectors import _check_rgb
-
-        rgb = _check_rgb(rgb)
+        rgb = check_rgb(rgb)
         h, w = rgb.shape[:2]
         side = max(h, w)
         oy, ox = (side - h) // 2, (side - w) // 2

@@ -1,7 +1,7 @@
 """Face detectors behind one small interface.
 
-A detector is any object with a ``name`` (str), a ``calibration``
-(:class:`~cariface.detect.calibration.BoxCalibration`) and
+A detector (:class:`~cariface.detect.interface.FaceDetector`) is any object with a ``name`` (str),
+a ``calibration`` (:class:`~cariface.detect.box_calibration.BoxCalibration`) and
 
     detect(rgb: (H, W, 3) uint8) -> (N, 5) float64 [x_min, y_min, x_max, y_max, score], best first
 
@@ -36,48 +36,33 @@ are mapped back.
 
 from __future__ import annotations
 
+import importlib.util
 import logging
 import os
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol, runtime_checkable
 
 import cv2
+import dlib
 import numpy as np
 
 from .blazeface import BlazeFace
-from .calibration import BoxCalibration
+from .box_calibration import BoxCalibration
+from .interface import FaceDetector, check_rgb
 
 log = logging.getLogger(__name__)
 
-# Fitted with `python -m cariface.detect.calibrate` on 300 synthetic caricatures of the demo set
+# Fitted with `python -m cariface.detect.calibrate_on_synthetic` on 300 synthetic caricatures of the demo set
 # (docs/predict.md has the command and the run): the landmark box sits lower than dlib's box (the chin).
 HOG_CALIBRATION = BoxCalibration(dx=-0.003, dy=0.117, scale=0.992, fitted_on=246)
-# Fitted with `python -m cariface.detect.calibrate --detector dlib_mmod --upscale 2` on 100 synthetic
+# Fitted with `python -m cariface.detect.calibrate_on_synthetic detector=dlib_mmod upscale=2` on 100 synthetic
 # caricatures (224 px renders of a 120-sample set, seed 7; docs/predict.md): like HOG's, the landmark box
 # sits lower than the detector's box.
 MMOD_CALIBRATION = BoxCalibration(dx=0.021, dy=0.153, scale=1.032, fitted_on=95)
 # Not fitted: this environment's OpenCV 5 has no cascade classifier. Identity until measured.
 HAAR_CALIBRATION = BoxCalibration(dx=0.0, dy=0.0, scale=1.0, fitted_on=0)
-
-
-@runtime_checkable
-class FaceDetector(Protocol):
-    """The interface: a name, a box calibration, and ``detect(rgb) -> (N, 5)`` boxes best first."""
-
-    name: str
-    calibration: BoxCalibration
-
-    def detect(self, rgb: np.ndarray) -> np.ndarray: ...
-
-
-def _check_rgb(rgb: np.ndarray) -> np.ndarray:
-    a = np.asarray(rgb)
-    if a.ndim != 3 or a.shape[2] != 3 or a.dtype != np.uint8:
-        raise ValueError(f"detect expects an (H, W, 3) uint8 RGB image, got {a.shape} {a.dtype}")
-    return a
 
 
 def _shrink(rgb: np.ndarray, max_side: int) -> tuple[np.ndarray, float]:
@@ -105,7 +90,7 @@ class DlibHOG:
     Args:
         upsample: image doublings before detection (the detector's smallest face is about 80 px,
             halved per doubling), applied to images whose larger side is below ``upsample_below``.
-        upsample_below: larger images are searched without doubling (3x faster; on the 25
+        upsample_below: larger images are searched without doubling (several times faster; on the
             development caricatures the same faces are found either way, docs/predict.md).
         max_side: shrink larger images to this side first (0: never).
         threshold: SVM score above which a window is a face (dlib's default is 0).
@@ -117,10 +102,6 @@ class DlibHOG:
 
     def __init__(self, upsample: int = 1, upsample_below: int = 500, max_side: int = 640, threshold: float = -0.2,
                  calibration: BoxCalibration | None = None, name: str | None = None):
-        try:
-            import dlib
-        except ImportError as exc:  # pragma: no cover - depends on the environment
-            raise ImportError("the dlib_hog face detector needs dlib: pip install 'cariface[predict]' (dlib-bin)") from exc
         self._det = dlib.get_frontal_face_detector()
         self.upsample = int(upsample)
         self.upsample_below = int(upsample_below)
@@ -131,7 +112,7 @@ class DlibHOG:
             self.name = str(name)
 
     def detect(self, rgb: np.ndarray) -> np.ndarray:
-        small, k = _shrink(_check_rgb(rgb), self.max_side)
+        small, k = _shrink(check_rgb(rgb), self.max_side)
         up = self.upsample if max(small.shape[:2]) < self.upsample_below else 0
         rects, scores, _ = self._det.run(np.ascontiguousarray(small), up, self.threshold)
         # dlib's rectangles are inclusive pixel indices: the right edge is r + 1
@@ -180,7 +161,7 @@ class OpenCVHaar:
         self.calibration = calibration or HAAR_CALIBRATION
 
     def detect(self, rgb: np.ndarray) -> np.ndarray:
-        small, k = _shrink(_check_rgb(rgb), self.max_side)
+        small, k = _shrink(check_rgb(rgb), self.max_side)
         grey = cv2.equalizeHist(cv2.cvtColor(small, cv2.COLOR_RGB2GRAY))
         rects, _, weights = self._clf.detectMultiScale3(grey, self.scale_factor, self.min_neighbors,
                                                         minSize=(24, 24), outputRejectLevels=True)
@@ -204,8 +185,6 @@ def find_mmod_model(path: str | Path | None = None) -> Path:
     Raises:
         FileNotFoundError: naming every place looked at and how to install the file.
     """
-    import importlib.util
-
     tried = []
     if path:
         tried.append(Path(path).expanduser())
@@ -241,10 +220,6 @@ class DlibMMOD:
 
     def __init__(self, model: str | Path | None = None, upsample: int = 0, max_side: int = 640,
                  calibration: BoxCalibration | None = None, name: str | None = None):
-        try:
-            import dlib
-        except ImportError as exc:  # pragma: no cover - depends on the environment
-            raise ImportError("the dlib_mmod face detector needs dlib: pip install dlib-bin") from exc
         self.model_path = find_mmod_model(model)
         self._det = dlib.cnn_face_detection_model_v1(str(self.model_path))
         self.upsample = int(upsample)
@@ -254,7 +229,7 @@ class DlibMMOD:
             self.name = str(name)
 
     def detect(self, rgb: np.ndarray) -> np.ndarray:
-        small, k = _shrink(_check_rgb(rgb), self.max_side)
+        small, k = _shrink(check_rgb(rgb), self.max_side)
         found = self._det(np.ascontiguousarray(small), self.upsample)
         return _sorted([(d.rect.left() - 0.5, d.rect.top() - 0.5, d.rect.right() + 0.5, d.rect.bottom() + 0.5,
                          float(d.confidence)) for d in found], k)
@@ -305,7 +280,7 @@ class DetectorChain:
 
     def detect_staged(self, rgb: np.ndarray) -> StagedDetection:
         """Run the stages in order until one finds a face (see :class:`StagedDetection`)."""
-        rgb = _check_rgb(rgb)
+        rgb = check_rgb(rgb)
         tried = []
         for det in self.stages:
             t = time.perf_counter()

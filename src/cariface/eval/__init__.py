@@ -2,7 +2,6 @@
 
 ``cariface.eval.metrics``   landmark_errors, vertex_rmse, ced, auc, failure_rate, summarize
 ``cariface.eval.baselines`` mean_shape_baseline, mean_landmarks_baseline
-``cariface.eval.ert_baseline`` ERTBaseline (dlib ERT cascade; imports dlib, not imported here)
 ``cariface.eval.report``    write_metrics_json, write_per_image_csv, write_eval_report, summarize_sweep
 ``cariface.eval.plots``     plot_ced, draw_landmarks_grid (imports matplotlib; not imported here)
 

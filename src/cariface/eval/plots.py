@@ -148,7 +148,7 @@ def _unique_edges(faces: np.ndarray) -> np.ndarray:
     """(E, 2) int64 edges of (F, 3) triangles, each once as (low id, high id), sorted lexicographically."""
     e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]).astype(np.int64)
     lo, hi = e.min(1), e.max(1)
-    # one int64 key per edge sorts as the pairs do; np.unique(axis=0) on the pairs took 19 ms a mesh
+    # one int64 key per edge sorts as the pairs do, far faster than np.unique(axis=0) on the pairs
     keys = np.sort((lo << 32) | hi)
     keys = keys[np.r_[True, keys[1:] != keys[:-1]]] if len(keys) else keys
     return np.stack([keys >> 32, keys & 0xFFFFFFFF], 1)

@@ -35,8 +35,11 @@ from typing import Any
 import numpy as np
 import yaml
 
-from cariface.eval.metrics import to_numpy
+from cariface.eval.coverage import coverage_line
+from cariface.eval.metrics import summarize, to_numpy
+from cariface.eval.plots import plot_ced
 from cariface.utils.files import atomic_write_bytes, atomic_write_text  # noqa: F401 - part of this module's API
+from cariface.utils.job_state import read_job_record
 
 TABLE_COLUMNS: tuple[tuple[str, str, float, int], ...] = (
     ("mean_px", "mean error (px)", 1.0, 2),
@@ -218,8 +221,6 @@ def run_summary(metrics: Mapping[str, float], output_dir: str | os.PathLike) -> 
             )
     if "test/vertex_rmse" in metrics:
         lines.append(f"  test vertex RMSE: {metrics['test/vertex_rmse']:.4f} template units")
-    from .coverage import coverage_line
-
     if (images := coverage_line(metrics)) is not None:
         lines.append(f"  test images: {images}")
     return "\n".join(lines)
@@ -235,10 +236,11 @@ def summarize_sweep(sweep_dir: str | os.PathLike, prefix: str = "test/") -> tupl
 
     Columns: ``job``, one column per override key seen in any job (e.g.
     ``data.use_augmented``; leading ``+``/``++``/``~`` dropped; empty where a
-    job does not set it), ``status`` (``ok`` / ``failed``: no ``metrics.json``),
+    job does not set it), ``status`` (``ok``; without ``metrics.json``, by the job's ``job.json``:
+    ``unfinished`` (a rerun resumes it), ``interrupted``, ``untested`` (``test=false``), else ``failed``),
     then the paper's Table 1 figures from ``<prefix>mean_px``,
     ``<prefix>nme_ipn``, ``<prefix>nme_iod``, ``<prefix>nme_diag`` (NMEs x100,
-    2 decimals, vertex RMSE 4; ``failed`` for failed jobs, ``-`` for a missing key) and
+    2 decimals, vertex RMSE 4; the status for jobs without figures, ``-`` for a missing key) and
     ``<prefix>vertex_rmse``, ``<prefix>num_scored`` / ``<prefix>num_skipped`` (images
     scored and left out) and one ``skipped: <reason>`` column per reason, when any job has them. ``summary.csv`` keeps the
     same columns with unrounded values (NMEs also in percent) and an empty
@@ -269,23 +271,23 @@ def summarize_sweep(sweep_dir: str | os.PathLike, prefix: str = "test/") -> tupl
                 override_keys.append(k)
         mpath = _find_metrics(job)
         metrics = read_metrics_json(mpath) if mpath is not None else None
-        records.append((job.name, overrides, metrics))
+        records.append((job.name, overrides, metrics, "ok" if metrics is not None else _unscored_status(job)))
 
     figure_cols = list(TABLE_COLUMNS)
     for col in OPTIONAL_COLUMNS:
-        if any(m is not None and m.get(prefix + col[0]) is not None for _, _, m in records):
+        if any(m is not None and m.get(prefix + col[0]) is not None for _, _, m, _ in records):
             figure_cols.append(col)
-    reasons = sorted({k[len(prefix):] for _, _, m in records if m is not None for k in m
+    reasons = sorted({k[len(prefix):] for _, _, m, _ in records if m is not None for k in m
                       if k.startswith(prefix + "skipped/")})
     figure_cols += [(r, f"{r.replace('/', ': ')}", 1.0, 0) for r in reasons]  # skipped images by reason
 
     header = ["job", *override_keys, "status", *(col[1] for col in figure_cols)]
     md_rows, csv_rows = [], []
-    for name, overrides, metrics in records:
+    for name, overrides, metrics, status in records:
         base = [name, *(overrides.get(k, "") for k in override_keys)]
         if metrics is None:
-            md_rows.append([*base, "failed", *(["failed"] * len(figure_cols))])
-            csv_rows.append([*base, "failed", *([""] * len(figure_cols))])
+            md_rows.append([*base, status, *([status] * len(figure_cols))])
+            csv_rows.append([*base, status, *([""] * len(figure_cols))])
             continue
         md_cells, csv_cells = [], []
         for key, _, factor, decimals in figure_cols:
@@ -302,8 +304,10 @@ def summarize_sweep(sweep_dir: str | os.PathLike, prefix: str = "test/") -> tupl
     lines = ["| " + " | ".join(_md_escape(h) for h in header) + " |",
              "|" + "|".join(["---"] * (1 + len(override_keys) + 1) + ["---:"] * len(figure_cols)) + "|"]
     lines += ["| " + " | ".join(_md_escape(str(c)) for c in row) + " |" for row in md_rows]
-    n_failed = sum(m is None for _, _, m in records)
-    title = f"# Sweep summary: {sweep.name}\n\n{len(records)} job(s), {n_failed} failed. " \
+    n_failed = sum(st == "failed" for *_, st in records)
+    others = sorted({st for *_, st in records} - {"ok", "failed"})
+    counts = "".join(f", {sum(st == o for *_, st in records)} {o}" for o in others)
+    title = f"# Sweep summary: {sweep.name}\n\n{len(records)} job(s), {n_failed} failed{counts}. " \
             f"Figures from `{prefix}*` in each job's metrics.json; NMEs in percent.\n\n"
     markdown = title + "\n".join(lines) + "\n"
 
@@ -313,8 +317,19 @@ def summarize_sweep(sweep_dir: str | os.PathLike, prefix: str = "test/") -> tupl
     writer.writerows(csv_rows)
     atomic_write_text(sweep / "summary.md", markdown)
     csv_path = atomic_write_text(sweep / "summary.csv", buf.getvalue())
-    sweep_ced(sweep, [(name, overrides) for name, overrides, m in records if m is not None])
+    sweep_ced(sweep, [(name, overrides) for name, overrides, m, _ in records if m is not None])
     return markdown, csv_path
+
+
+def _unscored_status(job_dir: Path) -> str:
+    # a job without figures, by its job.json (cariface.utils.job_state): still to be resumed,
+    # stopped, trained with test=false; "failed" without a record
+    try:
+        record = read_job_record(job_dir)
+    except ValueError:
+        return "failed"
+    state = record["state"] if record else "failed"
+    return {"started": "unfinished", "finished": "untested"}.get(state, state)
 
 
 def _job_label(name: str, overrides: Mapping[str, str]) -> str:
@@ -331,8 +346,6 @@ def sweep_ced(sweep_dir: Path, jobs: Sequence[tuple[str, Mapping[str, str]]], ke
     Reads each job's ``test_per_image.csv`` column ``key``; jobs without one are left out.
     Returns the PNG path, or None when no job has per-image errors.
     """
-    from cariface.eval.plots import plot_ced
-
     curves: dict[str, np.ndarray] = {}
     for name, overrides in jobs:
         path = Path(sweep_dir) / name / "test_per_image.csv"
@@ -379,9 +392,6 @@ def write_eval_report(out_dir: str | os.PathLike, names: Sequence[str], errors: 
     Returns:
         The summary dict written for the model (``<prefix>...`` keys).
     """
-    from cariface.eval.metrics import summarize
-    from cariface.eval.plots import plot_ced  # matplotlib only when a report is written
-
     out = Path(out_dir)
     split = safe_filename(prefix.rstrip("/")) or "eval"
     summary = summarize(errors, prefix=prefix, auc_threshold=auc_threshold, failure_threshold=failure_threshold)

@@ -6,8 +6,9 @@ development caricatures in ``../shared/reference/caricature_data_dev``. Every im
 :class:`cariface.api.Predictor` crops a detector box: the square of
 ``crop_scale`` x the larger side of the ground-truth landmarks' bounding box
 (the only thing the ground truth gives the model), and the contour landmarks
-follow the model's label-free ``eval_contour`` rule (``predict_eval_landmarks``,
-as in validation and ``Predictor``). The labels only score.
+follow the model's label-free ``eval_contour`` rule (the network's one inference call,
+:meth:`cariface.model.network.CariFaceNet.infer`, as in validation and ``Predictor``).
+The labels only score.
 ``benchmarks/score_real.py`` scores one crop scale image by image through
 ``Predictor`` itself; this module adds the crop-scale sweep, regions, bias and
 plots, and the batched path the training callback uses.
@@ -31,13 +32,22 @@ from typing import Any
 import numpy as np
 import torch
 
+from cariface.data.crop import uncrop_landmarks
+from cariface.data.formats import read_caricature_data, read_image
 from cariface.eval.metrics import landmark_errors, summarize
 from cariface.eval.regions import region_errors, region_summary
+from cariface.inference.faces import crop_tensor, find_face
+from cariface.inference.refinement import refine
+from cariface.model.checkpoint import load_checkpoint, network_from_checkpoint
+from cariface.model.input_spec import InputSpec
+from cariface.model.landmark_head import HEAD_POINTS
+from cariface.model.net_output import concat_outputs
 
 log = logging.getLogger(__name__)
 
 DEV_FOLDER = "../shared/reference/caricature_data_dev"
-"""The development caricatures, relative to a checkout's root (absent outside the project's machines)."""
+"""The development caricatures, relative to a checkout's root (absent outside the project's machines);
+found from any working directory (:func:`cariface.eval.real_mesh.resolve_folder`)."""
 
 
 @dataclass
@@ -76,32 +86,35 @@ def load_real_set(folder: str | Path, image_size: int, crop_scale: float = 1.2,
     Raises:
         FileNotFoundError: no folder or no images in it; ValueError: a bad landmark file (named).
     """
-    from cariface.data.formats import read_caricature_data, read_image
-    from cariface.data.inference import prepare_image
-
     records, _ = read_caricature_data(folder, "all", on_bad_sample="error")
     records = sorted(records, key=lambda r: r.name)[:max_images]
     images, crops = [], []
     for rec in records:
-        prep = prepare_image(read_image(rec.image_path), box_xyxy=landmark_box(rec.landmarks),
-                             image_size=int(image_size), crop_scale=float(crop_scale))
-        images.append(prep["image"][0])
-        crops.append(prep["crop"][0].double().numpy())
+        rgb = read_image(rec.image_path)
+        face = find_face(rgb, int(image_size), float(crop_scale), box=landmark_box(rec.landmarks),
+                         name=str(rec.image_path))
+        images.append(crop_tensor(rgb, face.crop, int(image_size)))
+        crops.append(face.crop)
     return RealSet(torch.stack(images), np.stack(crops), np.stack([r.landmarks for r in records]),
                    [r.name for r in records], float(crop_scale))
 
 
+def _network(model):
+    """A network, or the one a module wraps (``CariFaceModule.net``)."""
+    return getattr(model, "net", model)
+
+
 @torch.no_grad()
 def predict_real(model, real: RealSet, batch_size: int = 16) -> np.ndarray:
-    """(N, 68, 2) predictions in original-image pixels for a prepared real set (model in eval mode)."""
-    from cariface.data.crop import uncrop_landmarks
-
-    device = next(model.parameters()).device
+    """(N, 68, 2) predictions in original-image pixels for a prepared real set (``model``: a network in
+    eval mode, or a module wrapping one as ``net``)."""
+    net = _network(model)
+    device = next(net.parameters()).device
     out = []
     for i in range(0, len(real.names), batch_size):
         x = real.images[i:i + batch_size].to(device)
         # the label-free path of validation and Predictor
-        out.append(model.eval_landmarks(x, mesh=False)[1].double().cpu().numpy())
+        out.append(net.infer(x, mesh=False).landmarks.double().cpu().numpy())
     pred = np.concatenate(out) if out else np.zeros((0, 68, 2))
     return uncrop_landmarks(pred, real.crops)
 
@@ -131,8 +144,6 @@ def real_figures(pred: np.ndarray, gt: np.ndarray, prefix: str = "real/") -> dic
 def read_originals(folder: str | Path, names: list[str]) -> list[np.ndarray]:
     """(H, W, 3) uint8 RGB pictures of a Caricature-Data folder, in the order of ``names``
     (a :class:`RealSet`'s), for the refinement passes that re-crop them."""
-    from cariface.data.formats import read_caricature_data, read_image
-
     recs = {r.name: r for r in read_caricature_data(folder, "all", on_bad_sample="error")[0]}
     return [read_image(recs[n].image_path) for n in names]
 
@@ -144,30 +155,24 @@ def refined_predictions(model, spec, real: RealSet, images: list[np.ndarray], re
 
     The first pass sees ``real``'s crops (``crop_scale`` x the ground-truth box, the sweep's
     variable); each refinement re-crops with the checkpoint's own rule (``spec.crop_scale``)
-    around the predicted landmarks (:func:`cariface.data.inference.refine`, the Predictor's
+    around the predicted landmarks (:func:`cariface.inference.refinement.refine`, the Predictor's
     loop, with its ``refine_tol`` stop), as for a detector's box. ``images``: (H, W, 3) uint8
-    RGB originals, in ``real``'s order.
+    RGB originals, in ``real``'s order; ``model`` as for :func:`predict_real`.
     """
-    import torch
-
-    from cariface.data.crop import uncrop_landmarks
-    from cariface.data.inference import refine
-
-    device = next(model.parameters()).device
+    net = _network(model)
+    device = next(net.parameters()).device
 
     @torch.no_grad()
     def run(x):
-        out = [model.eval_landmarks(x[i:i + batch_size].to(device), mesh=False)[1].cpu()
-               for i in range(0, len(x), batch_size)]
-        return {"landmarks": torch.cat(out)}
+        parts = [net.infer(x[i:i + batch_size].to(device), mesh=False) for i in range(0, len(x), batch_size)]
+        return concat_outputs(parts)
 
     n = len(real.names)
     if n == 0:
         return np.zeros((0, 68, 2))
-    net = run(real.images)
-    crops, net, _ = refine(images, [c.copy() for c in real.crops], net, [1 + int(refine_passes)] * n, run,
-                           int(spec.image_size), float(spec.crop_scale), spec.border, refine_context, refine_tol)
-    return uncrop_landmarks(net["landmarks"].double().numpy(), np.stack(crops))
+    crops, out, _ = refine(images, [c.copy() for c in real.crops], run(real.images), [1 + int(refine_passes)] * n,
+                           run, int(spec.image_size), float(spec.crop_scale), spec.border, refine_context, refine_tol)
+    return uncrop_landmarks(out.landmarks.double().cpu().numpy(), np.stack(crops))
 
 
 def score_checkpoint(ckpt: str | Path, folder: str | Path, scales=(1.0, 1.2, 1.4), device: str = "cpu",
@@ -186,27 +191,21 @@ def score_checkpoint(ckpt: str | Path, folder: str | Path, scales=(1.0, 1.2, 1.4
         {"scales": {scale: {figures}}, "pred": {scale: (N,68,2)}, "gt": (N,68,2), "names": [...],
         "baseline_nme_iod": mean-shape baseline in the ground-truth box}.
     """
-    from cariface.model.checkpoint import load_module
-
-    model = load_module(ckpt, map_location=device).eval()
+    loaded = load_checkpoint(ckpt)
+    model = network_from_checkpoint(loaded, f"checkpoint {ckpt}", device)
     spec = originals = None  # read once, and only for refinement
     if head_points is not None:
-        from cariface.model.landmark_head import HEAD_POINTS
-
-        if getattr(model, "landmark_head", None) is None or head_points not in HEAD_POINTS:
+        if model.landmark_head is None or head_points not in HEAD_POINTS:
             raise ValueError(f"head_points={head_points!r} needs a checkpoint with the landmark head and one of {HEAD_POINTS}")
-        model.hparams.landmark_head["points"] = head_points
+        model.head_points = head_points
     if flip is not None:
-        model.hparams.eval_flip = bool(flip)
+        model.eval_flip = bool(flip)
     res: dict[str, Any] = {"scales": {}, "pred": {}}
     for s in scales:
-        real = load_real_set(folder, int(model.hparams.image_size), float(s), max_images)
+        real = load_real_set(folder, model.image_size, float(s), max_images)
         if refine_passes > 0:
             if originals is None:
-                from cariface.model.checkpoint import load_checkpoint
-                from cariface.model.input_spec import InputSpec
-
-                spec = InputSpec.from_checkpoint(load_checkpoint(ckpt))
+                spec = InputSpec.from_checkpoint(loaded)
                 originals = read_originals(folder, real.names)
             pred = refined_predictions(model, spec, real, originals, int(refine_passes), refine_context,
                                        refine_tol=refine_tol)
@@ -298,6 +297,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="stop refining an image once its crop moves by less than this (e.g. 0.01; "
                          "--refine is then the most passes)")
     args = ap.parse_args(argv)
+    from cariface.eval.real_mesh import resolve_folder
+
+    args.folder = str(resolve_folder(args.folder))  # a relative folder: the cwd's, else the repository root's
     if not Path(args.folder).is_dir():
         raise SystemExit(f"real folder not found: {args.folder}")
     res = score_checkpoint(args.ckpt, args.folder, args.scales, max_images=args.max_images, head_points=args.head_points,

@@ -14,13 +14,13 @@ import logging
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
+from cariface.fit.dataset import fit_folder
+
 log = logging.getLogger("cariface.fit")
 
 
 def run(cfg: DictConfig) -> dict:
     """Fit ``cfg.data.root`` into ``cfg.out`` (see :func:`cariface.fit.dataset.fit_folder`)."""
-    from cariface.fit.dataset import fit_folder
-
     opts = OmegaConf.to_container(cfg.fit, resolve=True) if cfg.get("fit") else {}
     ref = OmegaConf.to_container(cfg.reference, resolve=True) if cfg.get("reference") else None
     summary = fit_folder(cfg.data.root, cfg.out, str(cfg.shape), batch_size=int(cfg.batch_size),

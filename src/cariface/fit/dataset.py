@@ -27,9 +27,18 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
+from cariface.assets import load_face_model
 from cariface.data.formats import read_caricature_data, read_image, write_landmarks, write_release_lists, write_vertices
+from cariface.geometry import DeformationModel
+from cariface.geometry.template import write_template_folder
+from cariface.space.reference_set import builtin_reference_set
+from cariface.utils.cache import load_npz
 from cariface.utils.files import atomic_save_npz, atomic_write_text
+
+from .models import DRPCAShapeModel, DRShapeModel, face_model_linear
+from .solver import fit_landmarks
 
 MODELS = ("dr", "dr_pca", "linear_id", "linear_id_exp")
 DR_PCA_COMPONENTS = 40
@@ -48,16 +57,11 @@ def build_model(name: str, face_model, dm=None, reference: dict | None = None):
         dm: its DeformationModel (built when None; DR only).
         reference: ``builtin_reference_set`` keyword options (DR only).
     """
-    from .models import DRPCAShapeModel, DRShapeModel, face_model_linear
-
     if name == "linear_id":
         return face_model_linear(face_model, expression=False)
     if name == "linear_id_exp":
         return face_model_linear(face_model, expression=True)
     if name in ("dr", "dr_pca"):
-        from cariface.geometry import DeformationModel
-        from cariface.space.reference_set import builtin_reference_set
-
         dm = DeformationModel(face_model.template) if dm is None else dm
         ref = builtin_reference_set(face_model, dm=dm, **(reference or {}))
         if name == "dr":
@@ -76,8 +80,6 @@ def _fit_file(out: Path, stem: str) -> Path:
 
 def _committed(out: Path, stem: str, model_name: str) -> bool:
     """True when ``stem`` was already fitted with ``model_name`` (another model's fit is redone)."""
-    from cariface.utils.cache import load_npz
-
     path = _fit_file(out, stem)
     return path.is_file() and str(load_npz(path)["model"]) == model_name
 
@@ -111,10 +113,6 @@ def fit_folder(
     Returns:
         dict with ``fitted`` (this call), ``skipped_existing``, ``bad`` ("name: reason"), ``train``, ``test``.
     """
-    from cariface.geometry.template import write_template_folder
-
-    from .solver import fit_landmarks
-
     if model_name not in MODELS:
         raise ValueError(f"fit model must be one of {', '.join(MODELS)}, got {model_name!r}")
     root, out = Path(root), Path(out)
@@ -127,8 +125,6 @@ def fit_folder(
     for sub in ("images", "landmarks", "vertices", "fits"):
         (out / sub).mkdir(parents=True, exist_ok=True)
     if face_model is None:
-        from cariface.assets import load_face_model
-
         face_model = load_face_model()
     tpl = face_model.template
     write_template_folder(tpl, out / "template")
@@ -136,8 +132,6 @@ def fit_folder(
     done_before = sum(len(v) for v in splits.values()) - len(todo)
     bar = None
     if progress and todo:
-        from tqdm import tqdm
-
         bar = tqdm(total=len(todo), desc=f"fit {model_name}", unit="face")
     model = build_model(model_name, face_model, reference=reference) if todo else None
     for k in range(0, len(todo), max(1, int(batch_size))):
@@ -167,8 +161,6 @@ def fit_folder(
 
 
 def _write_lists_and_csv(out: Path, splits: dict) -> None:
-    from cariface.utils.cache import load_npz
-
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(["name", "split", "model", "rmse_px", "iterations", "seconds"])

@@ -27,6 +27,10 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from cariface.geometry.deformation import sym_to_matrix
+from cariface.geometry.rotation import exp_so3, left_jacobian_matrix
+from cariface.space.pca import DRPCA
+
 __all__ = ["DRPCAShapeModel", "DRShapeModel", "LinearDRShapeModel", "LinearShapeModel", "face_model_linear",
            "fit_vertex_ids"]
 
@@ -81,28 +85,6 @@ def face_model_linear(face_model, expression: bool) -> LinearShapeModel:
     return LinearShapeModel(face_model.template.vertices, basis, name)
 
 
-def _rodrigues(phi: torch.Tensor) -> torch.Tensor:
-    """Axis-angle (..., 3) -> rotation (..., 3, 3), ``cos t I + (1 - cos t)/t^2 phi phi^T + sin t / t [phi]x``
-    (series below 1e-3 rad); a handful of whole-array operations for the (B, V) rotations of a fit."""
-    t2 = (phi * phi).sum(-1)
-    small = t2 < 1e-6
-    ts = torch.where(small, torch.ones_like(t2), t2).sqrt()
-    c = torch.cos(ts)
-    a = torch.where(small, 1 - t2 / 6 + t2 * t2 / 120, torch.sin(ts) / ts)
-    b = torch.where(small, 0.5 - t2 / 24 + t2 * t2 / 720, (1 - c) / (ts * ts))
-    c = torch.where(small, 1 - t2 / 2 + t2 * t2 / 24, c)
-    rot = b[..., None, None] * (phi[..., :, None] * phi[..., None, :])
-    ap = a[..., None] * phi
-    rot.diagonal(dim1=-2, dim2=-1).add_(c[..., None])
-    rot[..., 0, 1] -= ap[..., 2]
-    rot[..., 0, 2] += ap[..., 1]
-    rot[..., 1, 0] += ap[..., 2]
-    rot[..., 1, 2] -= ap[..., 0]
-    rot[..., 2, 0] -= ap[..., 1]
-    rot[..., 2, 1] += ap[..., 0]
-    return rot
-
-
 class LinearDRShapeModel:
     """Meshes whose DR is affine in ``theta``, decoded through the mesh solve, at a few vertices.
 
@@ -128,8 +110,6 @@ class LinearDRShapeModel:
     """
 
     def __init__(self, dr0, basis, dm, ids=None, template=None, name: str = "dr", dtype=torch.float32):
-        from cariface.geometry.deformation import sym_to_matrix
-
         basis = torch.as_tensor(np.asarray(basis), dtype=torch.float64)
         dr0 = torch.as_tensor(np.asarray(dr0), dtype=torch.float64)
         V = dm.num_vertices
@@ -190,7 +170,7 @@ class LinearDRShapeModel:
         B, V = theta.shape[0], self.dm.num_vertices
         phi = self.phi0 + (theta @ self._rho.T).reshape(B, V, 3)
         s = self.s0 + (theta @ self._sig.T).reshape(B, V, 3, 3)
-        rot = _rodrigues(phi)
+        rot = exp_so3(phi)
         out = (phi, rot @ s, rot)
         self._cache["T"] = (theta.clone(), out)
         return out
@@ -209,8 +189,6 @@ class LinearDRShapeModel:
     def jacobian(self, theta: torch.Tensor, ids: torch.Tensor) -> torch.Tensor:
         """(B, m, 3, P): ``[g]x (T h)`` as ``-[T h]x g`` and ``R Sigma h`` as ``h . (R Sigma)``, each one
         batched product over the 3V axis (class docstring); the per-vertex factors cost ``O(V P)``."""
-        from cariface.space.fitting import left_jacobian
-
         phi, T, rot = self.transforms(theta)
         B, V = T.shape[:2]
         lo = self.dtype
@@ -218,14 +196,8 @@ class LinearDRShapeModel:
         m = h.shape[2]
         out = torch.zeros(B, m, 3, self.P, dtype=lo)
         if self._rot_cols.numel():
-            a_coef, b_coef = left_jacobian(phi)
-            # J = I + a [phi]x + b [phi]x^2, with [phi]x^2 = phi phi^T - |phi|^2 I
-            jl = b_coef[..., None, None] * (phi[..., :, None] * phi[..., None, :])
-            jl.diagonal(dim1=-2, dim2=-1).add_((1 - b_coef * (phi * phi).sum(-1))[..., None])
-            ap = a_coef[..., None] * phi
-            for r, c, i, sign in ((0, 1, 2, -1), (0, 2, 1, 1), (1, 0, 2, 1), (1, 2, 0, -1), (2, 0, 1, -1), (2, 1, 0, 1)):
-                jl[..., r, c] += sign * ap[..., i]
-            g = torch.matmul(jl.to(lo), self._rho_lo)  # (B, V, 3, Pr): g[b, j, :, p] = J_j rho_pj
+            # (B, V, 3, Pr): g[b, j, :, p] = J_j rho_pj
+            g = torch.matmul(left_jacobian_matrix(phi).to(lo), self._rho_lo)
             # a_kj = T_j h_kj by component (3, B, m, V); [g]x a = g x a, one (m, V) x (V, Pr) product per term
             Tl = T.to(lo)
             a = torch.stack([h[0] * Tl[:, None, :, x, 0] + h[1] * Tl[:, None, :, x, 1] + h[2] * Tl[:, None, :, x, 2]
@@ -277,7 +249,8 @@ class DRPCAShapeModel(LinearDRShapeModel):
     The paper's DR-PCA space (fitting model ``dr_pca``, over the built-in reference set): with
     ``k`` components instead of Eq. 4's ``2n`` weights the Jacobian products are ``2n / k`` times
     smaller, but rotation and stretch share one coefficient per direction, and on exaggerated
-    targets it fits worse than Eq. 4 (docs/fitting.md). The PCA is of the flat (V*9) DR vectors, unweighted.
+    targets it fits worse than Eq. 4 (docs/fitting.md). The PCA (:class:`cariface.space.pca.DRPCA`) is of the
+    flat (V*9) DR vectors, unweighted.
 
     Args:
         drs: (N, V, 9) sample DRs (e.g. a ``ReferenceSet.dr``). k: components kept (at most N - 1).
@@ -288,10 +261,10 @@ class DRPCAShapeModel(LinearDRShapeModel):
         x = torch.as_tensor(np.asarray(drs), dtype=torch.float64)
         if x.dim() != 3 or x.shape[1:] != (dm.num_vertices, 9) or x.shape[0] < 2:
             raise ValueError(f"drs must be (N >= 2, {dm.num_vertices}, 9), got {tuple(x.shape)}")
-        mean = x.mean(0)
-        _, sv, vt = torch.linalg.svd((x - mean).reshape(len(x), -1), full_matrices=False)
-        k = min(int(k), len(x) - 1)
-        std = sv[:k] / np.sqrt(len(x) - 1)
-        self.explained_variance = std**2
-        super().__init__(mean, (vt[:k] * std[:, None]).reshape(k, dm.num_vertices, 9), dm, ids=ids,
-                         template=template, name=name, dtype=dtype)
+        pca = DRPCA(min(int(k), len(x) - 1)).fit(x.numpy())
+        k = pca.n_components
+        self.explained_variance = torch.as_tensor(pca.explained_variance)
+        std = self.explained_variance.sqrt()
+        basis = torch.as_tensor(pca.components) * std[:, None]
+        super().__init__(torch.as_tensor(pca.mean).reshape(dm.num_vertices, 9), basis.reshape(k, dm.num_vertices, 9),
+                         dm, ids=ids, template=template, name=name, dtype=dtype)

@@ -34,7 +34,9 @@ import numpy as np
 import torch
 
 from cariface.geometry.camera import pose_rotation, project
-from cariface.utils.lm import marquardt_steps
+from cariface.geometry.rotation import left_jacobian_matrix, skew
+from cariface.model.silhouette import update_landmark_ids
+from cariface.utils.levenberg_marquardt import marquardt_steps
 
 __all__ = ["DEFAULT_REGULARISER", "LandmarkFit", "fit_landmarks", "initial_pose_2d"]
 
@@ -88,8 +90,6 @@ def _residual(model, theta, ids, target, norm, reg, weight):
 
 def _jacobian(model, theta, ids, norm, reg, weight):
     """(B, 136 + P, 6 + P) Jacobian of :func:`_residual`."""
-    from cariface.space.fitting import left_jacobian, skew
-
     B = theta.shape[0]
     pose = _pose_from(theta[:, :6])
     x = model.points(theta[:, 6:], ids)  # (B, 68, 3)
@@ -97,9 +97,7 @@ def _jacobian(model, theta, ids, norm, reg, weight):
     rx = torch.einsum("bij,bkj->bki", rot, x)
     flip = torch.tensor([1.0, -1.0], dtype=x.dtype)
     s = pose[:, 0]
-    a, b = left_jacobian(pose[:, 1:4])
-    k = skew(pose[:, 1:4])
-    jl = torch.eye(3, dtype=x.dtype) + a[:, None, None] * k + b[:, None, None] * (k @ k)
+    jl = left_jacobian_matrix(pose[:, 1:4])
     d_logs = rx[..., :2] * flip * s[:, None, None]  # (B, 68, 2)
     d_rot = -torch.einsum("bkij,bjl->bkil", skew(rx), jl)[..., :2, :] * flip[:, None] * s[:, None, None, None]
     d_t = torch.eye(2, dtype=x.dtype).expand(B, 68, 2, 2)
@@ -113,8 +111,6 @@ def _jacobian(model, theta, ids, norm, reg, weight):
 
 
 def _update_ids(model, theta, target, template_ids, candidates):
-    from cariface.model.silhouette import update_landmark_ids
-
     B = theta.shape[0]
     flat = torch.unique(torch.cat([template_ids, candidates.reshape(-1)]))
     pts = model.points(theta[:, 6:], flat.expand(B, -1))

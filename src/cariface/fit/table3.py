@@ -1,6 +1,9 @@
 """Table 3 of the paper on data whose true meshes are known: fit each model to the landmarks, score it.
 
-    python -m cariface.fit.table3 --data DIR [--num 40] [--split test] [--network RUN_DIR] [--out table3.md]
+    python -m cariface.fit.table3 root=DIR [num=40] [split=test] [network=RUN_DIR] [out=table3.md]
+
+(Hydra, ``conf/table3.yaml``; ``--help`` lists the options, e.g.
+``models=[linear_id,linear_id_exp,dr,dr_pca]``, ``batch_size=8``, ``max_iter=20``.)
 
 ``DIR`` is a release-layout folder with vertex files (a ``cariface.synth``
 set: synthetic caricatures, so the true mesh of every image is known). For
@@ -20,20 +23,28 @@ table gives, per model:
   know the mesh's absolute size), template units and % of the true mesh's
   bounding-box diagonal.
 
-``--network RUN_DIR`` adds the trained network's row from that run's
+``network=RUN_DIR`` adds the trained network's row from that run's
 ``metrics.json`` (it sees the image, never the landmarks; its landmark error is
 on its own test crops and its vertex error is unaligned, so the row is labelled).
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 from pathlib import Path
 
+import hydra
 import numpy as np
 import torch
+from omegaconf import DictConfig
+
+from cariface.assets import load_face_model
+from cariface.data.formats import read_release, read_vertices
+from cariface.eval.metrics import landmark_errors
+from cariface.fit.dataset import build_model
+from cariface.fit.solver import fit_landmarks
+from cariface.utils.files import atomic_write_text
 
 __all__ = ["aligned_vertex_rmse", "table3"]
 
@@ -60,12 +71,6 @@ def table3(data, num: int = 40, split: str = "test", models=("linear_id", "linea
     Returns:
         (markdown table, rows) with one dict per model (and the network when given).
     """
-    from cariface.assets import load_face_model
-    from cariface.data.formats import read_release, read_vertices
-    from cariface.eval.metrics import landmark_errors
-    from cariface.fit.dataset import build_model
-    from cariface.fit.solver import fit_landmarks
-
     recs = [r for r in read_release(data, split)[0] if r.vertex_path is not None]
     if not recs:
         raise ValueError(f"{data}: the {split} split lists no vertex files; Table 3 needs the true meshes")
@@ -118,24 +123,19 @@ def table3(data, num: int = 40, split: str = "test", models=("linear_id", "linea
     return head + body, rows
 
 
-def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--data", required=True, help="release-layout folder with vertex files (e.g. a synthetic set)")
-    ap.add_argument("--num", type=int, default=40, help="images fitted (evenly spread over the split)")
-    ap.add_argument("--split", default="test")
-    ap.add_argument("--models", default="linear_id,linear_id_exp,dr")
-    ap.add_argument("--batch-size", type=int, default=8)
-    ap.add_argument("--max-iter", type=int, default=20)
-    ap.add_argument("--network", default=None, help="a training run folder whose metrics.json gives the network row")
-    ap.add_argument("--out", default=None, help="also write the markdown table here")
-    a = ap.parse_args(argv)
-    md, _ = table3(a.data, a.num, a.split, tuple(a.models.split(",")), a.batch_size, {"max_iter": a.max_iter},
-                   a.network)
+def run(cfg: DictConfig) -> list[dict]:
+    """:func:`table3` with the config's options; prints the table (and writes it to ``cfg.out`` when set)."""
+    md, rows = table3(cfg.root, int(cfg.num), str(cfg.split), tuple(str(m) for m in cfg.models), int(cfg.batch_size),
+                      {"max_iter": int(cfg.max_iter)}, cfg.network)
     print(md)
-    if a.out:
-        from cariface.utils.files import atomic_write_text
+    if cfg.out:
+        atomic_write_text(cfg.out, md)
+    return rows
 
-        atomic_write_text(a.out, md)
+
+@hydra.main(config_path="../conf", config_name="table3", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    run(cfg)
 
 
 if __name__ == "__main__":

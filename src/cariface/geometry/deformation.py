@@ -27,14 +27,13 @@ _SYM = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 _BACKENDS = ("auto", "sparse", "cholmod", "dense")
 
 # What backend="auto" uses per device type: the fastest solve fwd+bwd measured by
-# benchmarks/bench_solve.py (CPU) and benchmarks/gpu_check.py (CUDA), as recorded in
-# docs/benchmarks.md. CPU: sparse 3.96x faster than dense (2026-12-12). CUDA has not
-# been measured yet (no GPU lent so far): "dense" stays the unmeasured choice until
-# gpu_check.py prints the entry to put here.
+# benchmarks/bench_solve.py (CPU) and benchmarks/gpu_check.py (CUDA), figures in
+# docs/benchmarks.md. On the CPU the sparse block solver wins clearly; CUDA has not been
+# measured yet: "dense" stays the unmeasured choice until gpu_check.py prints the entry to put here.
 AUTO_BACKEND = {"cpu": "sparse", "cuda": "dense"}
 # ...except for a few faces at a time (prediction at batch 1): the block solver's per-front
-# loop costs about 4-5 ms whatever the number of right-hand sides, CHOLMOD's about 1 ms
-# for one face (benchmarks/bench_predict.py, docs/benchmarks.md). Up to this many faces on
+# loop has a fixed cost whatever the number of right-hand sides, several times CHOLMOD's for
+# one face (benchmarks/bench_predict.py, docs/benchmarks.md). Up to this many faces on
 # the CPU, backend="auto" solves with "cholmod"; the two agree to float32 round-off (1e-5).
 AUTO_SMALL_BATCH = {"cpu": ("cholmod", 4)}
 

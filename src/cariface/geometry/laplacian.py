@@ -10,6 +10,7 @@ from typing import NamedTuple
 import numpy as np
 import scipy.sparse as sp
 import torch
+from scipy.sparse.csgraph import breadth_first_order
 
 
 class EdgeSet(NamedTuple):
@@ -150,8 +151,6 @@ def bfs_order(num_vertices: int, edges: EdgeSet, root: int = 0) -> tuple[np.ndar
         order: (V,) int64 vertices in visiting order (every component, roots first).
         parent: (V,) int64 parent of each vertex in the forest, -1 for roots.
     """
-    from scipy.sparse.csgraph import breadth_first_order
-
     A = sp.coo_matrix((np.ones(len(edges.src)), (edges.src, edges.dst)), shape=(num_vertices,) * 2).tocsr()
     parent = np.full(num_vertices, -1, dtype=np.int64)
     seen = np.zeros(num_vertices, dtype=bool)

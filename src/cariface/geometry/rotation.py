@@ -1,4 +1,5 @@
-"""so(3) exp/log and the polar decomposition (thin wrappers over roma/torch)."""
+"""Rotations, in one place: so(3) exp/log, the cross-product matrix, the SO(3) left Jacobian and the
+polar decomposition (thin wrappers over roma/torch where roma has the operation)."""
 
 from __future__ import annotations
 
@@ -50,6 +51,49 @@ def rodrigues_rows(x: torch.Tensor, y: torch.Tensor, z: torch.Tensor) -> list[to
     return [c + bx * x, bxy - az, bxz + ay,
             bxy + az, c + by * y, byz - ax,
             bxz - ay, byz + ax, c + bz * z]
+
+
+def skew(v: torch.Tensor) -> torch.Tensor:
+    """Cross-product matrix: ``(..., 3) -> (..., 3, 3)`` with ``skew(a) @ b == a x b``."""
+    x, y, z = v.unbind(-1)
+    o = torch.zeros_like(x)
+    return torch.stack(
+        (torch.stack((o, -z, y), -1), torch.stack((z, o, -x), -1), torch.stack((-y, x, o), -1)), -2
+    )
+
+
+def left_jacobian(phi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Coefficients of the SO(3) left Jacobian ``J = I + a [phi]x + b [phi]x^2``.
+
+    Args:
+        phi: ``(..., 3)`` axis-angle, radians.
+    Returns:
+        ``a, b``: ``(...,)`` each; ``exp(phi + t v) = exp(t [J v]x) exp(phi) + O(t^2)``.
+    """
+    t2 = (phi * phi).sum(-1)
+    t = t2.sqrt()
+    small = t2 < 1e-6
+    ts = torch.where(small, torch.ones_like(t), t)
+    # Series below 1e-3 rad: the closed forms lose all digits to cancellation there.
+    a = torch.where(small, 0.5 - t2 / 24 + t2 * t2 / 720, (1 - torch.cos(ts)) / (ts * ts))
+    b = torch.where(small, 1 / 6 - t2 / 120 + t2 * t2 / 5040, (ts - torch.sin(ts)) / (ts * ts * ts))
+    return a, b
+
+
+def left_jacobian_matrix(phi: torch.Tensor) -> torch.Tensor:
+    """The SO(3) left Jacobian of axis-angles ``phi`` (..., 3) radians -> (..., 3, 3).
+
+    ``J = I + a [phi]x + b [phi]x^2`` (:func:`left_jacobian`), with ``[phi]x^2 = phi phi^T - |phi|^2 I``
+    written out entry by entry: no 3 x 3 products for the (B, V) rotations of a mesh. The right
+    Jacobian is ``left_jacobian_matrix(-phi)``.
+    """
+    a, b = left_jacobian(phi)
+    jl = b[..., None, None] * (phi[..., :, None] * phi[..., None, :])
+    jl.diagonal(dim1=-2, dim2=-1).add_((1 - b * (phi * phi).sum(-1))[..., None])
+    ap = a[..., None] * phi
+    for r, c, i, sign in ((0, 1, 2, -1), (0, 2, 1, 1), (1, 0, 2, 1), (1, 2, 0, -1), (2, 0, 1, -1), (2, 1, 0, 1)):
+        jl[..., r, c] += sign * ap[..., i]
+    return jl
 
 
 def log_so3(R: torch.Tensor) -> torch.Tensor:

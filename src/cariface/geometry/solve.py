@@ -28,6 +28,7 @@ import warnings
 import numpy as np
 import scipy.sparse as sp
 import torch
+from cholespy import CholeskySolverD, CholeskySolverF, MatrixType
 
 
 def csr_tensor(m: sp.spmatrix, dtype: torch.dtype, device: torch.device | str) -> torch.Tensor:
@@ -117,8 +118,6 @@ class SparseCholesky(SPDSolver):
 
     def _solver(self, dtype: torch.dtype):
         if dtype not in self._solvers:
-            from cholespy import CholeskySolverD, CholeskySolverF, MatrixType
-
             cls = CholeskySolverF if dtype == torch.float32 else CholeskySolverD
             A = self._coo
             self._solvers[dtype] = cls(

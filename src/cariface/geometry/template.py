@@ -35,6 +35,7 @@ are both counter-clockwise seen from +z (outward).
 
 from __future__ import annotations
 
+import hashlib
 import math
 import os
 import tempfile
@@ -43,6 +44,9 @@ from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
+import scipy.sparse as sp
+import torch
+from scipy.sparse.csgraph import connected_components
 
 from .landmarks import NUM_CONTOUR, NUM_LANDMARKS
 
@@ -272,8 +276,6 @@ def _face_lines(f: np.ndarray) -> str:
     Every mesh a checkpoint writes has the template's triangles: formatting their
     11k lines took a third of writing an OBJ (12 of 36 ms), hashing them takes 0.3.
     """
-    import hashlib
-
     key = hashlib.blake2b(f.tobytes(), digest_size=16).digest() + repr(f.shape).encode()
     text = _FACE_LINES.get(key)
     if text is None:
@@ -351,9 +353,6 @@ def validate_mesh(vertices: np.ndarray, faces: np.ndarray, name: str = "mesh") -
                          f"same direction by both their triangles")
 
     # Components over faces sharing an edge.
-    import scipy.sparse as sp
-    from scipy.sparse.csgraph import connected_components
-
     nf = len(f)
     fid = np.tile(np.arange(nf), 3)
     inc = sp.coo_matrix((np.ones(3 * nf), (fid, inv)), shape=(nf, len(uniq))).tocsr()
@@ -493,8 +492,6 @@ _TENSOR_KEYS = ("vertices", "faces", "landmarks", "contour_candidates", "mirror"
 
 def template_to_tensors(template: Template) -> dict:
     """Template -> ``{"name": str, key: tensor}`` (the checkpoint entry; loads with ``weights_only=True``)."""
-    import torch
-
     out: dict = {"name": str(template.name)}
     for key in _TENSOR_KEYS:
         val = getattr(template, key)

@@ -192,8 +192,8 @@ class ShapeDecoder(nn.Module):
     def _forward_folded(self, code: torch.Tensor) -> torch.Tensor:
         """(B, in_dim) -> (B, 9V) without autograd: the folded layers, reading only the active rows at small B.
 
-        After the ReLU most of the 300 values are zero (about 80 % on real caricatures
-        for the transfer checkpoint, 60 % for the demo one), and a zero contributes nothing:
+        After the ReLU most of the 300 values are zero on trained checkpoints (docs/benchmarks.md),
+        and a zero contributes nothing:
         for one face the product is a weighted sum of the active rows of the folded matrix
         (``embedding_bag``), which reads a fifth to two fifths of the ~60 MB it would
         otherwise. A few faces (a crop and its mirror: the test-time flip) share most of
@@ -249,7 +249,7 @@ def _graph_product(r: torch.Tensor, wt: torch.Tensor, bias: torch.Tensor) -> tor
 
     One face reads only its active rows (NonZero, Gather), about a fifth of the matrix. For
     more, ONNX Runtime's product with the constant matrix (packed once) beats the gathered
-    rows, which it packs on every call: at batch 2, 3.7 against 8 ms; at 32, 15 against 47.
+    rows, which it packs on every call (docs/benchmarks.md has the timings).
     The branch is a scripted function (the tracing exporter turns its ``if`` into the ``If``),
     scripted on first export rather than at import, where ``torch.jit.script`` warns.
     """

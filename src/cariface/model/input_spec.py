@@ -112,7 +112,7 @@ def check_refine(refine: dict | None, prefix: str = "model.predict_refine.") -> 
             "tol": None | float in (0, 1)}``: re-crops from the predicted landmarks after the first
             pass (at most ``passes``; with ``tol``, fewer once the crop stops moving by ``tol``),
             and the kept square / predicted landmark box in those passes
-            (:func:`cariface.data.inference.refine`).
+            (:func:`cariface.inference.refinement.refine`).
         prefix: what the error messages put before ``passes`` / ``context`` / ``tol`` (the caller's names).
     Returns:
         a plain dict with the three keys.

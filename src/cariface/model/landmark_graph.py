@@ -10,10 +10,10 @@ side (:meth:`cariface.geometry.deformation.DeformationModel.solve_rows`), so
     image -> encoder -> DR -> T (Rodrigues, per vertex) -> C (N vec T) -> sub-mesh -> contour rule -> project
 
 is made of gathers, matrix products and element-wise operators only. The contour rule
-is the model's label-free one (``eval_contour``, as in the Predictor), run on
-the sub-mesh with re-numbered ids. With the model's landmark head its points
-replace the projected ones (``CariFaceModule.with_head``), and with ``eval_flip``
-the graph also runs the mirrored crop and averages, as ``eval_landmarks`` does.
+is the network's label-free one (``eval_contour``, as in the Predictor), run on
+the sub-mesh with re-numbered ids. With the network's landmark head its points
+replace the projected ones (``CariFaceNet.with_head``), and with ``eval_flip``
+the graph also runs the mirrored crop and averages, as :meth:`CariFaceNet.infer` does.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ from torch import nn
 from cariface.geometry.camera import project
 from cariface.geometry.deformation import transform_rows
 from cariface.geometry.normals import face_normals
+from cariface.model.network import CariFaceNet
 from cariface.model.silhouette import gather_landmarks, update_landmark_ids
 
 
@@ -32,21 +33,22 @@ class LandmarkGraph(nn.Module):
     """image (B, 3, S, S) -> landmarks (B, 68, 2) crop px, pose (B, 6), landmark vertex ids (B, 68).
 
     Args:
-        model: a CariFaceModule (its encoder, decoder and pose head are shared, not copied; the
-            decoder's folded last layers are copied at construction, for a graph of the weights as they are).
-        dtype: dtype of the constant rows and the product (float64 keeps the sub-mesh
-            within about 1e-6 of the sparse solve).
+        model: a :class:`~cariface.model.network.CariFaceNet` with the paper's DR decoder (its encoder,
+            decoder and pose head are shared, not copied; the decoder's folded last layers are copied at
+            construction, for a graph of the weights as they are).
+        dtype: dtype of the constant rows and the product (float64 keeps the sub-mesh on the
+            sparse solve's to round-off; docs/benchmarks.md compares the two).
     """
 
-    def __init__(self, model, dtype: torch.dtype = torch.float64):
+    def __init__(self, model: CariFaceNet, dtype: torch.dtype = torch.float64):
         super().__init__()
         self.encoder, self.decoder, self.pose_head = model.encoder, model.decoder, model.pose_head
-        # the head is registered here (its weights are the graph's) and run through the model's encode
+        # the head is registered here (its weights are the graph's) and run through the network's encode
         self.head, self.encode, self.with_head = model.landmark_head, model.encode, model.with_head
-        self.flip = bool(model.hparams.get("eval_flip", False))
+        self.flip = bool(model.eval_flip)
         self.head_only = model.head_gives_every_point
         self.mirror = model.mirror_landmarks
-        self.shape_dim = int(model.hparams.shape_dim)
+        self.shape_dim = int(model.shape_dim)
         lm = model.landmark_ids.cpu().numpy()
         cand = model.contour_candidates.cpu().numpy()
         faces = model.faces.cpu().numpy()
@@ -57,7 +59,7 @@ class LandmarkGraph(nn.Module):
         new = np.full(model.template.num_vertices, -1, dtype=np.int64)
         new[sub] = np.arange(len(sub))
         self.num_rows = int(len(sub))
-        self.silhouette = bool(model.eval_uses_silhouette)  # the model's label-free rule (eval_contour)
+        self.silhouette = bool(model.visibility_contour)  # the network's label-free rule (eval_contour)
         # sub-mesh = C b: C dense (U, V), a third of the bytes of the dense (U, 3V) rows of T -> sub-mesh;
         # b's neighbour sums go through the adjacency padded to one count K per vertex (zero weights
         # at vertex 0): K gathers of whole vertices (ONNX Runtime's Gather costs per index, and N's
@@ -89,7 +91,7 @@ class LandmarkGraph(nn.Module):
     def forward(self, image: torch.Tensor):
         if not self.flip:
             return self._landmarks(*self.encode(image))
-        # the model's test-time flip (eval_flip), as CariFaceModule.eval_landmarks runs it: the crop and
+        # the network's test-time flip (eval_flip), as CariFaceNet.infer runs it: the crop and
         # its mirror in one batch, the mirror's mesh left out when the head gives every point
         B = image.shape[0]
         out, head_lm = self.encode(torch.cat([image, torch.flip(image, dims=[-1])]))

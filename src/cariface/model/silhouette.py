@@ -6,7 +6,7 @@ row j, back of the face -> front); at every step the landmark vertex of j is
 re-chosen among them. Two criteria:
 
 * ``label`` (training only - the paper's update; validation and test must not
-  see the labels, see ``CariFaceModule.predict_eval_landmarks``): the candidate
+  see the labels, see ``CariFaceNet.infer``): the candidate
   whose projection is closest to the labelled 2D landmark j.
 * ``visibility`` (validation, test and inference, no labels): the rule the
   synthetic labels follow (:mod:`cariface.synth.labels`). A contour landmark

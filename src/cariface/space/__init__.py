@@ -4,16 +4,17 @@ One import point for the three parts, each in its own module:
 
 * :mod:`cariface.space.reference_set`: the template plus n deformed meshes as DRs
   (``builtin_reference_set``, ``reference_set_from_meshes``), cached by content.
-* :mod:`cariface.space.fitting`: Levenberg-Marquardt on Eq. 5 (``fit_meshes``,
-  ``fit_combination``), batched, float64, closed-form normal equations.
+* :mod:`cariface.space.reference_weights`: Eq. 5, the reference set's combination weights fitted
+  to target meshes by Levenberg-Marquardt (``fit_meshes``, ``fit_combination``), batched, float64,
+  closed-form normal equations.
 * :mod:`cariface.space.pca`: ``DRPCA`` and ``load_or_build_pca`` (decoder
-  initialisation, 500 components) and ``drpca_baseline`` (210 components).
+  initialisation, 500 components) and ``drpca_representation`` (210 components).
 
 See docs/parametric_model.md.
 """
 
-from .fitting import CombinationBasis, FitResult, RingData, WeightFit, fit_combination, fit_meshes
-from .pca import DRPCA, dataset_vertex_files, drpca_baseline, load_or_build_pca
+from .reference_weights import CombinationBasis, FitResult, RingData, WeightFit, fit_combination, fit_meshes
+from .pca import DRPCA, dataset_vertex_files, drpca_representation, load_or_build_pca
 from .reference_set import (
     ReferenceSet,
     builtin_reference_meshes,
@@ -33,7 +34,7 @@ __all__ = [
     "builtin_reference_meshes",
     "builtin_reference_set",
     "dataset_vertex_files",
-    "drpca_baseline",
+    "drpca_representation",
     "encode_meshes",
     "fit_combination",
     "fit_meshes",

@@ -1,7 +1,7 @@
 """PCA of deformation representations (DRs): the decoder's last layer and the DR-PCA baseline.
 
 The paper runs PCA over the DRs of its training caricatures (each one the DR of
-its Eq. 5 fit, see :mod:`cariface.space.fitting`); the first 500 components
+its Eq. 5 fit, see :mod:`cariface.space.reference_weights`); the first 500 components
 initialise the decoder's last layer and the first 210 make the DR-PCA baseline.
 Here the DRs can also come straight from encoding the meshes
 (``source="encoded"``).
@@ -23,11 +23,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from cariface.assets import load_face_model
 from cariface.geometry import DeformationModel, Template
 from cariface.utils.cache import ContentHash, load_npz, user_cache_root
 from cariface.utils.files import atomic_save_npz, file_lock
 
-__all__ = ["DRPCA", "drpca_baseline", "drpca_representation", "dataset_vertex_files", "load_or_build_pca"]
+from .reference_set import builtin_reference_set, encode_meshes, load_vertices
+from .reference_weights import CombinationBasis, RingData, fit_meshes
+
+__all__ = ["DRPCA", "dataset_vertex_files", "drpca_representation", "load_or_build_pca"]
 
 log = logging.getLogger(__name__)
 
@@ -264,8 +268,6 @@ def dataset_vertex_files(dataset_dir: str | os.PathLike, split: str = "train") -
 
 def _fitted_drs(verts: np.ndarray, reference, dm, work_dir: Path, chunk: int = 32) -> np.ndarray:
     """Eq. 5 DRs of ``verts`` (N, V, 3), chunk by chunk; finished chunks are kept in ``work_dir``."""
-    from .fitting import CombinationBasis, RingData, fit_meshes, ring_gram
-
     basis = None
     out = np.empty((len(verts), verts.shape[1], 9))
     for k in range(0, len(verts), chunk):
@@ -276,7 +278,7 @@ def _fitted_drs(verts: np.ndarray, reference, dm, work_dir: Path, chunk: int = 3
                 out[k : k + chunk] = z["dr"]
                 continue
         if basis is None:  # set up once, only when some chunk is left to fit
-            basis = CombinationBasis(reference.dr_tensor(), ring_gram(RingData.from_model(dm)))
+            basis = CombinationBasis(reference.dr_tensor(), RingData.from_model(dm))
         res = fit_meshes(verts[k : k + chunk], reference, dm, basis=basis)
         out[k : k + chunk] = res.dr.numpy()
         atomic_save_npz(path, dr=out[k : k + chunk], rmse=res.rmse.numpy())
@@ -344,8 +346,6 @@ def load_or_build_pca(
     Returns:
         DRPCA with ``source`` set to the cache file when it was reused.
     """
-    from .reference_set import load_vertices
-
     if source not in ("encoded", "fitted"):
         raise ValueError(f"source must be 'encoded' or 'fitted', got {source!r}")
     nv = template.num_vertices
@@ -367,10 +367,6 @@ def load_or_build_pca(
             h.array(load_vertices(it, nv))
     dm = DeformationModel(template) if dm is None else dm
     if source == "fitted" and reference is None:
-        from cariface.assets import load_face_model
-
-        from .reference_set import builtin_reference_set
-
         fm = load_face_model()
         same = fm.template.vertices.shape == template.vertices.shape and np.allclose(fm.template.vertices, template.vertices)
         if not same:
@@ -401,8 +397,6 @@ def load_or_build_pca(
             if not path.is_file():
                 verts = np.stack([load_vertices(it, nv, f"data[{k}]") for k, it in enumerate(items)])
                 if source == "encoded":
-                    from .reference_set import encode_meshes
-
                     dr = encode_meshes(dm, verts)
                 else:
                     dr = _fitted_drs(verts, reference, dm, folder / f"fitted_{fit_key}")
@@ -418,13 +412,13 @@ def load_or_build_pca(
     return pca
 
 
-def drpca_baseline(pca: DRPCA, dm: DeformationModel, vertices, n_components: int = 210) -> torch.Tensor:
+def drpca_representation(pca: DRPCA, dm: DeformationModel, vertices, n_components: int = 210) -> torch.Tensor:
     """DR-PCA representation error: a mesh's own DR projected on the first ``n_components`` components, decoded.
 
     This measures the basis (how well 210 components can hold a known mesh: it
     sees the ground truth), not a detector; the paper's DR-PCA *detector* row of
     Table 2 is ``cariface.eval.representations.FixedDRPCAModule``
-    (``+experiment=table2_drpca``). Also exported as ``drpca_representation``.
+    (``+experiment=table2_drpca``).
 
     Args:
         pca: a fitted DRPCA on ``dm``'s template.
@@ -443,5 +437,3 @@ def drpca_baseline(pca: DRPCA, dm: DeformationModel, vertices, n_components: int
     dr = dm.encode(v)
     return dm.decode(pca.project(dr, n_components))
 
-
-drpca_representation = drpca_baseline  # the name that says what it measures (see its docstring)

@@ -22,8 +22,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from cariface.assets import load_face_model
 from cariface.geometry import DeformationModel, Template
-
+from cariface.geometry.template import read_obj
 from cariface.utils.cache import ContentHash, load_npz, user_cache_root
 from cariface.utils.files import atomic_save_npz
 
@@ -93,13 +94,7 @@ def load_vertices(item, num_vertices: int, name: str = "mesh") -> np.ndarray:
             except (OSError, ValueError) as err:
                 raise ValueError(f"{path} is not a readable .npy array: {err}") from err
         elif suffix == ".obj":
-            import trimesh
-
-            try:
-                mesh = trimesh.load(path, process=False, force="mesh")
-            except Exception as err:  # trimesh raises many types for corrupt files
-                raise ValueError(f"{path} is not a readable .obj mesh: {err}") from err
-            arr = np.asarray(mesh.vertices)
+            arr = read_obj(path)[0]  # a malformed file: ValueError naming it and the line
         else:
             raise ValueError(f"{path}: expected a .npy or .obj mesh file, got suffix {suffix!r}")
     else:
@@ -210,8 +205,6 @@ def builtin_reference_meshes(
         ``vertices`` ``(n, V, 3)`` float64, template units; ``names`` (n,); the template.
     """
     if face_model is None:
-        from cariface.assets import load_face_model
-
         face_model = load_face_model()
     fm = face_model
     nid, nex = len(fm.id_std), len(fm.exp_std)

@@ -5,12 +5,12 @@ from __future__ import annotations
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
+from .dataset import generate_dataset
+
 
 @hydra.main(config_path="../conf", config_name="synth", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     """Generate a synthetic dataset as the config says and print where it went."""
-    from .dataset import generate_dataset
-
     c = OmegaConf.to_container(cfg, resolve=True)
     assert isinstance(c, dict)  # a mapping config by construction
     c.pop("hydra", None)

@@ -24,16 +24,19 @@ import os
 import time
 from pathlib import Path
 
+import multiprocessing as mp
+
 import cv2
 import numpy as np
 import torch
-
-from cariface.utils.cache import ContentHash
-from cariface.utils.files import atomic_write_bytes
+from tqdm import tqdm
 
 from cariface.assets.conventions import with_contour_top
+from cariface.geometry.template import write_template_folder
+from cariface.utils.cache import ContentHash
+from cariface.utils.files import atomic_write_bytes, file_lock
 
-from .looks import HEAD_LATE
+from .looks import FOREHEAD_OFF
 from .shapes import LATE_EXAGGERATION
 from .world import (GENERATOR_VERSION, LATE_DEFAULTS, RUNTIME_KEYS, SynthWorld, assignment, default_cache_root,
                     merge_settings, resolve_face_model)
@@ -94,7 +97,7 @@ def _settings_record(settings: dict) -> dict:
                                      if not (k in LATE_EXAGGERATION and v == LATE_EXAGGERATION[k])}
                                for dom, fields in out["exaggeration"].items()}
     if "head" in out:
-        out["head"] = {k: v for k, v in out["head"].items() if not (k in HEAD_LATE and v == HEAD_LATE[k])}
+        out["head"] = {k: v for k, v in out["head"].items() if not (k in FOREHEAD_OFF and v == FOREHEAD_OFF[k])}
     return out
 
 
@@ -238,8 +241,6 @@ def generate_dataset(out_dir: str | os.PathLike, num_samples: int, seed: int = 0
     if face_model is None:
         face_model = resolve_face_model(settings["face_model"])
     atomic_write_bytes(info_path, json.dumps({**record, "num_samples": num_samples, "complete": False}, indent=1).encode())
-    from cariface.geometry.template import write_template_folder
-
     # the labels' template (cariface.assets.conventions) is the one the model trains on
     written = with_contour_top(face_model, settings["contour_top"]).template
     write_template_folder(written, out / "template")
@@ -251,8 +252,6 @@ def generate_dataset(out_dir: str | os.PathLike, num_samples: int, seed: int = 0
     t0 = time.perf_counter()
     bar = None
     if progress:
-        from tqdm import tqdm
-
         bar = tqdm(total=num_samples, initial=num_samples - len(todo), desc="synth", unit="sample")
     try:
         if todo and workers == 1:
@@ -262,8 +261,6 @@ def generate_dataset(out_dir: str | os.PathLike, num_samples: int, seed: int = 0
                 if bar is not None:
                     bar.update(done)
         elif todo:
-            import multiprocessing as mp
-
             ctx = mp.get_context("spawn")  # a fresh process per worker: its own GL context and torch state
             with ctx.Pool(workers, initializer=_init_worker, initargs=(settings, seed, str(out), face_model)) as pool:
                 for done in pool.imap_unordered(_work_chunk_full, [(c, batch, num_samples) for c in chunks]):
@@ -331,8 +328,6 @@ def ensure_dataset(settings: dict | None = None, cache_root: str | os.PathLike |
     folder = root / f"synth-{key}"
     if _is_complete(folder):
         return folder
-    from cariface.utils.files import file_lock
-
     with file_lock(root / f"synth-{key}.lock"):
         if not _is_complete(folder):
             num = int(s.pop("num_samples", 2000))

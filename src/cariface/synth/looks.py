@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from cariface.geometry.camera import project_points
 from cariface.geometry.template import Template
 
 from .render import Shading
@@ -397,16 +398,21 @@ def _ellipsoid_points(centre, axes, n: int = 12) -> np.ndarray:
     return np.asarray(centre) + unit * np.asarray(axes)
 
 
-HEAD_V2 = {"hair_volume": [1.0, 1.15], "hair_height": [0.9, 1.1], "ears": 0.0, "ear_size": [0.7, 1.0]}
-"""synth-2's head extras (the knobs of ``settings["head"]``); synth-3's default mix is in world.DEFAULT_SETTINGS."""
-
-HEAD_LATE = {"forehead": 0.0, "forehead_height": [0.1, 0.4], "forehead_width": [0.6, 0.85]}
-"""Head knobs added after synth-3, off by default: ``forehead`` the probability of skin above the
+FOREHEAD_OFF = {"forehead": 0.0, "forehead_height": [0.1, 0.4], "forehead_width": [0.6, 0.85]}
+"""The forehead knobs of ``settings["head"]``, off: ``forehead`` the probability of skin above the
 mesh's top, ``forehead_height`` (lo, hi) its top above the mesh's top / the face height,
-``forehead_width`` (lo, hi) its half-width / half the face width."""
+``forehead_width`` (lo, hi) its half-width / half the face width. Added after the other head
+knobs: a set's cache key leaves them out at these values (docs/compatibility.md)."""
 
-BODY_V3 = {"neck_length": [0.45, 0.7], "shoulder_width": [1.0, 1.4], "collar": 0.0, "suit": 0.0}
-"""synth-2/3's neck and shoulders (the knobs of ``settings["body"]``): a long neck, shoulders in one random colour."""
+HEAD_DEFAULT = {"hair_volume": [1.1, 1.5], "hair_height": [1.0, 1.25], "ears": 0.7, "ear_size": [0.7, 1.1],
+                **FOREHEAD_OFF}
+"""The default world's head extras (the knobs of ``settings["head"]``): hair a little wider than the
+face, ears on seven heads in ten, no forehead."""
+
+BODY_PLAIN = {"neck_length": [0.45, 0.7], "shoulder_width": [1.0, 1.4], "collar": 0.0, "suit": 0.0}
+"""The default neck and shoulders (the knobs of ``settings["body"]``): a long neck, shoulders in one
+random colour, no collar and no suit. A set's cache key leaves ``body`` out at these values
+(docs/compatibility.md)."""
 
 _SUITS = ((28, 30, 38), (40, 42, 48), (52, 40, 32), (30, 36, 58), (70, 70, 74), (18, 18, 20))
 _SHIRTS = ((238, 238, 236), (225, 232, 245), (245, 240, 225), (200, 215, 235))
@@ -422,23 +428,24 @@ def head_extras(img: np.ndarray, rng: np.random.Generator, vertices: np.ndarray,
     the face and ears beside it make outlines outside the face mesh's edge, so the
     head's outline is not the face contour.
 
-    ``head`` (knobs, default :data:`HEAD_V2`): ``hair_volume`` (lo, hi) half-width of
+    ``head`` (knobs, default :data:`HEAD_DEFAULT`): ``hair_volume`` (lo, hi) half-width of
     the hair mass / half the face width; ``hair_height`` (lo, hi) its relative half
     height; ``ears`` probability of a pair of ears; ``ear_size`` (lo, hi) relative ear size.
     No random number is drawn for a knob that is off (``ears: 0``), so synth-2
-    samples are reproduced with :data:`HEAD_V2`. The forehead knobs (:data:`HEAD_LATE`):
+    samples are reproduced with its head (hair 1.0-1.15 and 0.9-1.1, no ears). The forehead
+    knobs (:data:`FOREHEAD_OFF`):
     ``forehead`` probability of a skin-coloured forehead drawn over the hair, from behind
     the brows to ``forehead_height`` (lo, hi) face heights above the mesh's top, with half-width
     ``forehead_width`` (lo, hi) x half the face width; the hair's top rises with it.
 
-    ``body`` (knobs, default :data:`BODY_V3`): ``neck_length`` (lo, hi) the shoulder line's
+    ``body`` (knobs, default :data:`BODY_PLAIN`): ``neck_length`` (lo, hi) the shoulder line's
     drop below the mesh's lowest point / the face height (negative: above it, hidden behind
     the jaw, as on big caricature heads); ``shoulder_width`` (lo, hi) the
     shoulders' half-width / the face width; ``collar`` probability of an open shirt collar
     (a light V under the neck, a tie in half of them); ``suit`` probability that the clothes
     are a dark suit colour instead of a random one. Real caricatures are big heads on short
     necks and dressed shoulders, so the clothes' edge sits right under the chin. The collar
-    and the suit draw random numbers only when they are on, so at :data:`BODY_V3` the
+    and the suit draw random numbers only when they are on, so at :data:`BODY_PLAIN` the
     stream (and the sample) is synth-3's.
 
     Args:
@@ -449,8 +456,6 @@ def head_extras(img: np.ndarray, rng: np.random.Generator, vertices: np.ndarray,
         name: the look name (ink draws outlines only).
         rotation: (3, 3) the pose's rotation if already known.
     """
-    from cariface.geometry.camera import project_points
-
     W = img.shape[1]
     cols = vertices.T  # per-column extremes: numpy's axis-0 min/max of an (N, 3) array is ~8x slower
     lo = np.array([c.min() for c in cols])
@@ -468,7 +473,7 @@ def head_extras(img: np.ndarray, rng: np.random.Generator, vertices: np.ndarray,
         else:
             _poly(img, hull, color)
 
-    hd = {**HEAD_V2, **HEAD_LATE, **(head or {})}
+    hd = {**HEAD_DEFAULT, **(head or {})}
     zc = lo[2] + 0.3 * d
     fore = None  # (height above the mesh top, half-width, shade); drawn first so the hair can make room
     if float(hd["forehead"]) > 0 and rng.uniform() < float(hd["forehead"]):
@@ -485,7 +490,7 @@ def head_extras(img: np.ndarray, rng: np.random.Generator, vertices: np.ndarray,
         top, bottom = hi[1] + fore[0], hi[1] - 0.35 * h
         c = (0.0, 0.5 * (top + bottom), lo[2] + 0.35 * d)
         draw(_ellipsoid_points(c, (fore[1], 0.5 * (top - bottom), 0.55 * d)), tuple(float(x) * fore[2] for x in look.skin))
-    bd = {**BODY_V3, **(body or {})}
+    bd = {**BODY_PLAIN, **(body or {})}
     if rng.uniform() < 0.85:
         cloth = tuple(float(x) for x in rng.uniform(0, 255, 3))
         y_sh = lo[1] - rng.uniform(*bd["neck_length"]) * h

@@ -2,6 +2,9 @@
 
     python -m cariface.synth.preview --out docs/img --rows 4 --cols 6 --seed 0
 
+Not a Hydra app: like the scripts in ``benchmarks/`` it redraws figures of a doc (a grid
+size, a seed and an output folder), and its world is the default one.
+
 writes ``synth_preview.png`` (the images) and ``synth_landmarks.png`` (the same
 images with the 68 labels: contour points red where they moved to the
 silhouette, yellow where they are the fixed vertex, the rest green).

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import moderngl
 import numpy as np
 import scipy.sparse as sp
 import torch
@@ -38,9 +39,8 @@ void main() {
 """
 
 # Looks share one shader source; each (mode, aux) pair is compiled once per process
-# with the mode as a constant: with `mode` a uniform, llvmpipe's draws took 1-3 ms longer
-# (of 5-8 ms at 224 px), as if every look paid for all four shading models, the photo
-# noise included. The pixels are the same either way (checked bit for bit).
+# with the mode as a constant: with `mode` a uniform, llvmpipe's draws were markedly slower,
+# as if every look paid for all four shading models, the photo noise included. The pixels are the same either way (checked bit for bit).
 _FRAGMENT_SHADER = """
 #version 330
 #define MODE @MODE@
@@ -216,8 +216,6 @@ class Renderer:
     """A standalone GL context with one shader program per shading mode; see the module docstring."""
 
     def __init__(self):
-        import moderngl
-
         self._mgl = moderngl
         self.ctx = moderngl.create_standalone_context(backend="egl")
         self._progs: dict = {}

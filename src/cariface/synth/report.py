@@ -2,6 +2,9 @@
 
     python -m cariface.synth.report --out docs/img [--pca 500] [--contour 400]
 
+Not a Hydra app: like the scripts in ``benchmarks/`` it redraws figures of a doc (a few
+sizes and an output folder), and its world is the default one.
+
 * PCA of the generated DRs: explained-variance curves (artist, augmented, and
   the plain model faces before exaggeration), printed and plotted to
   ``synth_dr_pca.png``.
@@ -14,10 +17,12 @@
 from __future__ import annotations
 
 import argparse
-import warnings
 from pathlib import Path
 
 import numpy as np
+from matplotlib.figure import Figure  # no pyplot: leaves the user's backend alone
+
+from cariface.geometry.camera import project_points
 
 from .labels import landmark_labels
 from .world import SynthWorld, assignment, merge_settings, sample_pose, sample_rngs
@@ -61,8 +66,6 @@ def contour_offsets(world: SynthWorld, n: int, seed: int = 0) -> tuple[np.ndarra
             pose, euler = sample_pose(r[1], v, size, world.settings["pose"])
             normals = world.mesh.vertex_normals(world.mesh.extend(v))[: len(v)]
             lab = landmark_labels(v, pose, world.template, normals, world.settings["contour_threshold"], world.candidates)
-            from cariface.geometry.camera import project_points
-
             fixed, _, _ = project_points(v[lm[:17]], pose)
             d = np.linalg.norm(lab.landmarks[:17] - fixed, axis=1)
             # positive yaw turns the nose to image right: the far side is landmarks 9..16
@@ -79,12 +82,6 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--pca", type=int, default=500)
     ap.add_argument("--contour", type=int, default=400)
     a = ap.parse_args(argv)
-    warnings.filterwarnings("ignore")
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     world = SynthWorld(merge_settings({}), 0)
@@ -96,7 +93,8 @@ def main(argv: list[str] | None = None) -> None:
         "model faces, no exaggeration": explained_variance(dr_samples(world, a.pca, "artist", plain=True)),
     }
     print(f"PCA of {a.pca} generated DRs (9V = {9 * world.template.num_vertices} dims): components for")
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig = Figure(figsize=(6, 4))
+    ax = fig.subplots()
     for name, ev in curves.items():
         cum = np.cumsum(ev)
         k = [int(np.searchsorted(cum, q) + 1) for q in (0.9, 0.95, 0.99)]
@@ -117,7 +115,8 @@ def main(argv: list[str] | None = None) -> None:
     print(f"contour labels vs fixed vertices at {world.settings['image_size']} px, |yaw| > 30 deg "
           f"({big.sum()} of {len(yaw)} faces): far side mean {far[big].mean():.2f} px, near side mean {near[big].mean():.2f} px")
     print(f"  |yaw| <= 30 deg: far side mean {far[~big].mean():.2f} px")
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig = Figure(figsize=(6, 4))
+    ax = fig.subplots()
     ax.scatter(np.abs(yaw), far, s=6, label="far side")
     ax.scatter(np.abs(yaw), near, s=6, label="near side")
     ax.set_xlabel("|yaw| (degrees)")

@@ -32,17 +32,19 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import torch
 
 from cariface.geometry import DeformationModel
-from cariface.geometry.deformation import matrix_to_sym
+from cariface.geometry.deformation import matrix_to_sym, sym_to_matrix
 from cariface.geometry.normals import face_cross, face_normals, vertex_normals
+from cariface.geometry.rotation import rodrigues_rows
 from cariface.utils.cache import ContentHash
 from cariface.utils.files import atomic_save_npz
 
-from .regions import PAIRS, REGION_NAMES, inter_ocular, region_weights, side_field
+from .regions import PAIRS, REGION_NAMES, _gauss_to_points, _landmarks, inter_ocular, region_weights, side_field
 
 DOMAINS = ("artist", "augmented")
 
@@ -196,8 +198,6 @@ def _warp_fields(template, region_w: dict) -> dict[str, torch.Tensor]:
     Each eye's field still reaches the other eye's inner corner (weight about 0.25 at a
     real face's spacing), so growing the eyes also narrows the gap between them a little
     (the ``transfer`` run of docs/sim2real.md was trained with these fields)."""
-    from .regions import _gauss_to_points, _landmarks
-
     lm = _landmarks(template)
     v = np.asarray(template.vertices, dtype=np.float64)
     iod = inter_ocular(template)
@@ -244,20 +244,6 @@ def _sym_expm(L: np.ndarray, order: int = 6) -> np.ndarray:
     for d in (0, 3, 5):
         S[d] += 1.0
     return _sym_mul(S, S)
-
-
-def _rotation(r: np.ndarray) -> np.ndarray:
-    """Rodrigues: axis-angle (3, ...) -> rotation matrices (9, ...), row-major."""
-    th = np.sqrt((r**2).sum(0))
-    k = r / np.maximum(th, 1e-12)
-    c, s = np.cos(th), np.sin(th)
-    C = 1.0 - c
-    x, y, z = k
-    return np.stack([
-        c + C * x * x, C * x * y - s * z, C * x * z + s * y,
-        C * y * x + s * z, c + C * y * y, C * y * z - s * x,
-        C * z * x - s * y, C * z * y + s * x, c + C * z * z,
-    ])
 
 
 def _mat_mul_sym(R: np.ndarray, S: np.ndarray) -> np.ndarray:
@@ -351,8 +337,6 @@ class ShapeSampler:
         if cache is None:
             self._encode_basis()
             return
-        from pathlib import Path
-
         h = ContentHash("synth-basis-1")
         for a in (self.template.vertices, self.template.faces, self.fm.id_basis, self.fm.id_std,
                   self.fm.exp_basis, self.fm.exp_std):
@@ -373,8 +357,6 @@ class ShapeSampler:
         basis = np.concatenate([fm.id_basis * fm.id_std[:, None, None], fm.exp_basis * fm.exp_std[:, None, None]])
         meshes = torch.as_tensor(self.template.vertices[None] + basis)
         dr = torch.cat([self.dm.encode(meshes[i:i + 25]) for i in range(0, len(meshes), 25)])
-        from cariface.geometry.deformation import sym_to_matrix
-
         K, V = dr.shape[:2]
         # (K, 3*V) and (K, 6*V), component-major, for one matmul per batch
         self._basis_r = dr[..., :3].permute(0, 2, 1).reshape(K, 3 * V).numpy().copy()
@@ -448,8 +430,6 @@ class ShapeSampler:
             r0 = (coef @ self._basis32[0]).reshape(B, 3, V)
             L0 = (coef @ self._basis32[1]).reshape(B, 6, V)
         else:
-            from cariface.geometry.deformation import sym_to_matrix
-
             meshes = torch.as_tensor(np.stack([self.fm.compose(p.id_coef, p.exp_coef) for p in params]))
             dr0 = self.dm.encode(meshes)
             r0 = dr0[..., :3].permute(0, 2, 1).numpy().astype(f32)
@@ -504,7 +484,8 @@ class ShapeSampler:
     def build_transforms(self, params: list[ShapeParams]) -> torch.Tensor:
         """Local transforms T = exp(r) exp(L) of a batch, (B, V, 3, 3) float32."""
         r, L = self._log_dr(params)
-        T = _mat_mul_sym(_rotation(r), _sym_expm(L))  # (9, B, V)
+        rot = torch.stack(rodrigues_rows(*torch.from_numpy(np.ascontiguousarray(r)))).numpy()  # (9, B, V)
+        T = _mat_mul_sym(rot, _sym_expm(L))
         return torch.as_tensor(T.reshape(3, 3, *T.shape[1:]).transpose(2, 3, 0, 1).copy())
 
     def decode(self, params: list[ShapeParams], max_retries: int = 4) -> np.ndarray:
@@ -518,7 +499,7 @@ class ShapeSampler:
             (B, V, 3) float64 vertices, centred, template units, canonical frame.
         """
         # Sub-batches keep the (6, b, V) float32 work arrays near the size of
-        # a core's L2 cache: about 1.4x faster per shape than one batch of 64.
+        # a core's L2 cache: faster per shape than one batch of 64.
         parts = [self._warp(self.dm.solve(self.build_transforms(params[k:k + _SUB_BATCH])), params[k:k + _SUB_BATCH])
                  for k in range(0, len(params), _SUB_BATCH)]
         out = torch.cat(parts)

@@ -19,17 +19,20 @@ from typing import NamedTuple
 
 import numpy as np
 import torch
+from omegaconf import OmegaConf
 from scipy.spatial.transform import Rotation
 
-from cariface.geometry import camera
-from cariface.utils.files import cache_root
-
+from cariface.assets import FaceModel, load_face_model
 from cariface.assets.conventions import CONTOUR_TOPS, with_contour_top
+from cariface.geometry import camera
+from cariface.geometry.template import Template
+from cariface.utils.files import cache_root
 
 from .accessories import ACCESSORIES_OFF, draw_accessories
 from .fringe import FRINGE_OFF, FRINGE_STREAM, draw_fringe
 from .labels import extend_candidates, landmark_labels
-from .looks import BODY_V3, HEAD_LATE, LOOKS, PaintLayout, background, finish, head_extras, paint_map, sample_look, sample_shading
+from .looks import (BODY_PLAIN, HEAD_DEFAULT, LOOKS, PaintLayout, background, finish, head_extras, paint_map,
+                    sample_look, sample_shading)
 from .render import RenderMesh, get_renderer
 from .shapes import DOMAINS, ShapeSampler, exaggeration_from_dict
 from .teeth import TEETH_OFF, MouthPatchMesh, paint_teeth
@@ -68,11 +71,10 @@ DEFAULT_SETTINGS: dict = {
         "augmented": {"photo": 0.85, "painted": 0.15},
     },
     "exaggeration": {"artist": {}, "augmented": {}},
-    # synth-3's mix; synth-2 was looks.HEAD_V2 (hair 1.0-1.15, no ears)
-    "head": {"hair_volume": [1.1, 1.5], "hair_height": [1.0, 1.25], "ears": 0.7, "ear_size": [0.7, 1.1],
-             **HEAD_LATE},
-    # neck and clothes (looks.BODY_V3 is synth-3's; experiments set shorter necks, collars and suits)
-    "body": dict(BODY_V3),
+    # hair, ears and forehead behind the face (synth-2 had hair 1.0-1.15 and 0.9-1.1, no ears)
+    "head": dict(HEAD_DEFAULT),
+    # neck and clothes (experiments set shorter necks, collars and suits)
+    "body": dict(BODY_PLAIN),
     # glasses and hats in front of the face (cariface.synth.accessories), off unless an experiment sets them
     "accessories": dict(ACCESSORIES_OFF),
     # rows of teeth painted in open mouths (cariface.synth.teeth), off unless an experiment sets them
@@ -85,7 +87,7 @@ IMAGE_FORMATS = ("jpg", "png")
 RUNTIME_KEYS = ("workers", "basis_cache")
 # settings added after a generator version, left out of the cache key at their default so
 # the sets made before them keep their keys
-LATE_DEFAULTS = {"contour_top": "template", "body": dict(BODY_V3), "accessories": dict(ACCESSORIES_OFF),
+LATE_DEFAULTS = {"contour_top": "template", "body": dict(BODY_PLAIN), "accessories": dict(ACCESSORIES_OFF),
                  "teeth": dict(TEETH_OFF), "fringe": dict(FRINGE_OFF)}
 def default_cache_root() -> Path:
     """Where synthetic sets are cached: ``cache_root()/synth`` (see :mod:`cariface.utils.files`)."""
@@ -123,22 +125,38 @@ def merge_settings(overrides: dict | None) -> dict:
 
 
 def experiment_settings(name: str) -> dict:
-    """The world overrides an experiment config sets (``conf/experiment/NAME.yaml``'s
-    ``data.synthetic``), without the sample count, seed and worker count, for
-    :func:`merge_settings` (previews and benchmarks of a recipe's world)."""
-    from omegaconf import OmegaConf
-
-    path = Path(__file__).resolve().parents[1] / "conf" / "experiment" / f"{name}.yaml"
+    """The world an experiment config trains on, for :func:`merge_settings` (previews and
+    benchmarks of a recipe's world): the ``synthetic`` block of the data preset that
+    ``conf/experiment/NAME.yaml`` picks (``override /data: PRESET``, read with the files
+    ``conf/data/PRESET.yaml`` starts from) with the experiment's own ``data.synthetic`` on top,
+    without the sample count, seed and worker count."""
+    conf = Path(__file__).resolve().parents[1] / "conf"
+    path = conf / "experiment" / f"{name}.yaml"
     if not path.is_file():
         raise FileNotFoundError(f"no experiment config {path}")
     cfg = OmegaConf.load(path)
+    preset = None
+    for entry in cfg.get("defaults") or []:
+        if OmegaConf.is_dict(entry) and "override /data" in entry:
+            preset = entry["override /data"]
     node = OmegaConf.select(cfg, "data.synthetic")
-    if node is None:
-        raise ValueError(f"{path} sets no data.synthetic world")
-    out = OmegaConf.to_container(node)
+    if preset is None and node is None:
+        raise ValueError(f"{path} picks no data preset and sets no data.synthetic world")
+    world = _preset_synthetic(conf / "data", preset) if preset is not None else OmegaConf.create({})
+    out = OmegaConf.to_container(OmegaConf.merge(world, node or {}))
     for k in ("num_samples", "seed", "workers"):
         out.pop(k, None)
     return out
+
+
+def _preset_synthetic(folder: Path, name: str):
+    """``synthetic`` of ``folder/NAME.yaml`` after the files its defaults list (siblings, merged first)."""
+    path = folder / f"{name}.yaml"
+    if not path.is_file():
+        raise FileNotFoundError(f"no data preset {path}")
+    cfg = OmegaConf.load(path)
+    parts = [_preset_synthetic(folder, e) for e in cfg.get("defaults") or [] if isinstance(e, str) and e != "_self_"]
+    return OmegaConf.merge(*parts, cfg.get("synthetic") or {})
 
 
 def _validate(s: dict) -> None:
@@ -267,9 +285,6 @@ def load_face_model_file(path: str | os.PathLike):
     ``contour_candidates`` (17,K), optionally ``mirror`` (V,), and ``id_basis`` (K1,V,3),
     ``id_std`` (K1,), ``exp_basis`` (K2,V,3), ``exp_std`` (K2,) as in :class:`cariface.assets.FaceModel`.
     """
-    from cariface.assets import FaceModel
-    from cariface.geometry.template import Template
-
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"face_model file {p} does not exist")
@@ -290,8 +305,6 @@ def load_face_model_file(path: str | os.PathLike):
 def resolve_face_model(spec):
     """The face model a ``face_model`` setting names: None -> the built-in model, a path -> that .npz."""
     if spec is None or spec == "builtin":
-        from cariface.assets import load_face_model
-
         return load_face_model()
     return load_face_model_file(spec)
 

@@ -6,10 +6,10 @@
   (:func:`cariface.utils.files.atomic_path`), so a kill at any moment leaves the
   old file or the new one, never a truncated one (Lightning's default writes the
   final name in place). Loads go through :func:`safe_torch_load`.
-* :func:`safe_torch_load` is the package's one ``torch.load``: always
-  ``weights_only=True`` (passed explicitly, so ``TORCH_FORCE_NO_WEIGHTS_ONLY_LOAD``
-  cannot turn it off), with a ``ValueError`` naming the file for a truncated,
-  corrupt or code-carrying checkpoint.
+* :func:`safe_torch_load` (defined in the Lightning-free :mod:`cariface.utils.safe_load`)
+  is the package's one ``torch.load``: always ``weights_only=True`` (passed explicitly,
+  so ``TORCH_FORCE_NO_WEIGHTS_ONLY_LOAD`` cannot turn it off), with a ``ValueError``
+  naming the file for a truncated, corrupt or code-carrying checkpoint.
 * :func:`usable_resume_checkpoint` checks a resume checkpoint before any work
   starts and, when ``last.ckpt`` is unreadable, falls back to the newest readable
   checkpoint in the same folder.
@@ -26,32 +26,9 @@ import torch
 from lightning.pytorch.plugins.io import CheckpointIO
 
 from .files import atomic_path
+from .safe_load import safe_torch_load
 
 log = logging.getLogger("cariface")
-
-
-def safe_torch_load(path: str | os.PathLike, map_location: Any = "cpu") -> Any:
-    """``torch.load(path, weights_only=True)``; ValueError naming the file when it cannot be read that way.
-
-    Args:
-        path: a checkpoint file.
-        map_location: as for ``torch.load``.
-    Raises:
-        FileNotFoundError: no such file. ValueError: empty, truncated or corrupt file, or
-            one whose pickle asks for anything beyond tensors and plain containers.
-    """
-    p = Path(path).expanduser()
-    if not p.is_file():
-        raise FileNotFoundError(f"checkpoint {p} does not exist")
-    if p.stat().st_size == 0:
-        raise ValueError(f"checkpoint {p} is empty (0 bytes): a write was interrupted; delete it")
-    try:
-        return torch.load(p, map_location=map_location, weights_only=True)
-    except Exception as exc:  # noqa: BLE001 - torch raises many types here (EOFError, RuntimeError, UnpicklingError)
-        raise ValueError(
-            f"checkpoint {p} could not be read with weights_only=True (truncated, corrupt, or it holds "
-            f"objects other than tensors and plain containers): {type(exc).__name__}: {exc}"
-        ) from exc
 
 
 class AtomicCheckpointIO(CheckpointIO):

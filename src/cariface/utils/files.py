@@ -18,6 +18,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
+import platformdirs
 
 CACHE_ENV = "CARIFACE_CACHE"
 
@@ -27,8 +28,6 @@ def cache_root() -> Path:
     env = os.environ.get(CACHE_ENV)
     if env:
         return Path(env).expanduser()
-    import platformdirs
-
     return Path(platformdirs.user_cache_dir("cariface"))
 
 
@@ -116,7 +115,7 @@ def file_lock(path: str | os.PathLike) -> Iterator[None]:
     The lock file is created (with its folder) and left in place; the lock is released
     when the block exits or the process dies.
     """
-    import fcntl
+    import fcntl  # POSIX only: imported where a lock is taken, so the rest of this module imports anywhere
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

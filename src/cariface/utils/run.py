@@ -89,10 +89,11 @@ def resume_checkpoint(ckpt_path: str | None, resume: Any, output_dir: str | Path
     checkpoint is reported before any data is prepared.
 
     Args:
-        ckpt_path: explicit checkpoint (wins when given; must exist and load).
-        resume: "auto" / true: ``output_dir/checkpoints/last.ckpt`` if it exists
-            (when it is unreadable: the newest readable checkpoint beside it, with an
-            error in the log; a ValueError naming it when there is none);
+        ckpt_path: explicit checkpoint (must exist and load): where the run starts from.
+        resume: "auto" / true: ``output_dir/checkpoints/last.ckpt`` if it exists, also over
+            ``ckpt_path`` (a rerun of a job that started from ``ckpt_path`` goes on from its own
+            progress); when it is unreadable: the newest readable checkpoint beside it, with an
+            error in the log; a ValueError naming it when there is none.
             null / false: no automatic resume.
         output_dir: the run directory.
     Returns:
@@ -100,16 +101,16 @@ def resume_checkpoint(ckpt_path: str | None, resume: Any, output_dir: str | Path
     """
     from .checkpoint_io import usable_resume_checkpoint
 
+    last = Path(output_dir) / "checkpoints" / "last.ckpt"
+    if resume in (True, "auto", "true") and last.is_file():
+        log.info("resume=auto: resuming from %s", last)
+        return usable_resume_checkpoint(last, fallback=True)
     if ckpt_path not in (None, "", "null"):
         p = Path(str(ckpt_path)).expanduser()
         if not p.is_file():
             raise FileNotFoundError(f"ckpt_path={ckpt_path} does not exist")
         return usable_resume_checkpoint(p, fallback=False)
     if resume in (True, "auto", "true"):
-        last = Path(output_dir) / "checkpoints" / "last.ckpt"
-        if last.is_file():
-            log.info("resume=auto: resuming from %s", last)
-            return usable_resume_checkpoint(last, fallback=True)
         log.info("resume=auto: no %s yet, starting fresh", last)
     elif resume not in (None, False, "false", "null", ""):
         raise ValueError(f"resume must be 'auto', true, false or null, got {resume!r}")

@@ -5,34 +5,23 @@ calls whatever a ``_target_`` names (``shutil.copyfile`` as readily as
 ``torch.optim.Adam``). The module's parts are therefore built only from:
 
 * :func:`optimizer_class`: the optimiser classes of ``torch.optim``;
-* :func:`module_class`: the package's own LightningModules (:data:`MODULE_CLASSES`);
+* :func:`cariface.model.module_classes.module_class`: the package's own LightningModules;
 
 and :func:`check_no_targets` rejects a ``_target_`` anywhere else in the hyper-parameters.
 """
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Iterable, Mapping
 from typing import Any
 
-MODULE_CLASSES = (
-    "cariface.model.module.CariFaceModule",
-    # the paper's Table 2 rows (docs/training.md), each a LightningModule of the package
-    "cariface.eval.representations.FixedDRPCAModule",
-    "cariface.eval.representations.VertexPCAModule",
-    "cariface.eval.representations.LandmarkPCAModule",
-    "cariface.eval.ert_module.ERTModule",
-)
-"""The LightningModules a config's ``model._target_`` may name."""
+import torch
 
 _PLAIN = (bool, int, float, str, type(None))
 
 
 def optimizer_classes() -> dict[str, type]:
     """``{"torch.optim.Adam": Adam, ...}``: every Optimizer subclass exported by ``torch.optim``."""
-    import torch
-
     out = {}
     for name in dir(torch.optim):
         obj = getattr(torch.optim, name)
@@ -79,14 +68,6 @@ def build_optimizer(node: Mapping[str, Any], params: Iterable) -> Any:
             raise ValueError(f"optimizer node key {key!r} is not supported")
         kwargs[key] = _plain_value(value, f"optimizer argument {key!r}")
     return cls(params, **kwargs)
-
-
-def module_class(target: str) -> type:
-    """The LightningModule class named by ``target``, which must be in :data:`MODULE_CLASSES`."""
-    if target not in MODULE_CLASSES:
-        raise ValueError(f"model _target_ {target!r} is not allowed: expected one of {list(MODULE_CLASSES)}")
-    mod, _, name = target.rpartition(".")
-    return getattr(importlib.import_module(mod), name)
 
 
 def check_no_targets(tree: Any, allowed: Iterable[str] = ("optimizer",), where: str = "hyper-parameters") -> None:

@@ -15,6 +15,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 
+from cariface.geometry.camera import initial_pose, project
 from cariface.geometry.template import Template
 
 
@@ -82,8 +83,6 @@ def tiny_template(n: int = 25) -> Template:
 
 class _ToySet(Dataset):
     def __init__(self, template: Template, num: int, image_size: int, seed: int, max_angle: float, deform: float):
-        from cariface.geometry.camera import initial_pose, project
-
         g = torch.Generator().manual_seed(seed)
         base = torch.as_tensor(template.vertices, dtype=torch.float64)
         # smooth global deformations: per-axis scale and a quadratic bend

@@ -6,3 +6,4 @@ test_report:
   failure_threshold: ${metrics.failure_threshold}
   ced_threshold: ${metrics.ced_threshold}
   grid_images: 16
+  mesh_reference: auto     # reference meshes for test/mesh_*: auto (DATA_ROOT/alive if present), a folder, or null (off)

@@ -1,6 +1,6 @@
 # @package _global_
 # The full method of the paper: ResNet-34 at 224, PCA-initialised decoder, silhouette
-# update, Adam lr 1e-4, batch 32, 2K steps, lambda_lan 1e-5 -> 1e-3 at step 1K.
+# update, Adam lr 1e-4, batch 32, 2K steps, lambda_lan 1e-5 (model.lambda_lan) -> 1e-3 at step 1K.
 # As in the paper: the PCA is built from Eq. 5-fitted DRs (cached) and the model
 # tested is the last one (a fixed 2K steps), not one chosen on validation.
 # python -m cariface.train +experiment=paper
@@ -29,5 +29,5 @@ trainer:
   precision: 32-true
 callbacks:
   lambda_schedule:
-    lambda_lan_end: 1.0e-3   # model.lambda_ver 1 and model.lambda_lan 1e-5 before the switch
+    lambda_lan_end: 1.0e-3
     switch_step: 1000

@@ -1,6 +1,6 @@
 # @package _global_
 # Seconds-long end-to-end run for tests and CI: 16 synthetic samples at 64 px,
-# ResNet-18, batch 4, 4 steps, no logger.  python -m cariface.train +experiment=smoke
+# ResNet-18, batch 4, 4 steps, no logger, no real set.  python -m cariface.train +experiment=smoke
 defaults:
   - override /data: synthetic
   - override /logger: none
@@ -32,4 +32,4 @@ callbacks:
   test_report:
     grid_images: 4
   real_transfer:
-    folder: null           # seconds-long: no real set
+    folder: null

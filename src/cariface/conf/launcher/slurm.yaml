@@ -16,4 +16,7 @@ hydra:
     partition: null
     account: null
     array_parallelism: 16
+    # a job that reaches timeout_min is requeued (up to this many times) and, as a pre-empted one,
+    # reruns in its folder: it resumes from its last.ckpt (finished jobs are skipped)
+    max_num_timeout: 5
     submitit_folder: ${hydra.sweep.dir}/.submitit/%j

@@ -1,9 +1,9 @@
-# dlib's ERT shape predictor as a Table 2 method (cariface.eval.ert_module.ERTModule): trained on the
+# dlib's ERT shape predictor as a Table 2 method (cariface.model.baselines.ert.ERTModule): trained on the
 # training crops when fitting starts, cached by content, tested through the same TestReport. docs/training.md
-_target_: cariface.eval.ert_module.ERTModule
+_target_: cariface.model.baselines.ert.ERTModule
 template: ${template}
 image_size: ${data.image_size}
-options:                   # cariface.eval.ert_baseline.ERTBaseline.train options (dlib's defaults but threads)
+options:                   # ERTBaseline.train options (cariface.model.baselines.ert_predictor; dlib's defaults but threads)
   cascade_depth: 10
   tree_depth: 4
   num_trees_per_cascade_level: 500

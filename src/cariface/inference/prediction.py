@@ -9,7 +9,9 @@
   (:attr:`Prediction.vertices_image`), so it overlays the picture in a mesh viewer;
 * ``NAME_canonical.obj``: the mesh in the template frame (pose removed);
 * ``NAME.json``: pose (scale, yaw / pitch / roll in degrees, translation), the face
-  box and how it was found, the crop, the checkpoint and the package version;
+  box and how it was found, the crop, which mesh was written (``mesh_source``: "network",
+  the raw network mesh, unless a mesh consistency step replaced it), the checkpoint and the
+  package version;
 * ``NAME_overlay.jpg``: the image with the landmarks and the projected wireframe
   (only when the image is given).
 
@@ -24,9 +26,30 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
+import torch
+
+from cariface.data.crop import uncrop_landmarks
+from cariface.data.formats import write_landmarks
+from cariface.geometry.template import write_obj
+from cariface.model.net_output import NetOutput
+from cariface.utils.files import atomic_path, atomic_write_text
+
+MESH_SOURCE_NETWORK = "network"
+"""``Prediction.mesh_source`` of the raw network mesh (no mesh consistency step)."""
 
 OUTPUT_SUFFIXES = (".txt", ".obj", "_canonical.obj", "_overlay.jpg", ".json")
+
+
+def _rotation(rotvec) -> np.ndarray:
+    """(3,) axis-angle -> (3, 3) float64 rotation matrix."""
+    # roma (under geometry.rotation and geometry.camera) imports torch's compiler, as slow to load as
+    # torch itself (docs/benchmarks.md): loaded here, when a prediction exists and a network (which
+    # needs it anyway) has run, not when cariface.api is imported
+    import roma
+
+    return roma.rotvec_to_rotmat(torch.as_tensor(np.asarray(rotvec, dtype=np.float64))).numpy()
 
 
 def posed_in_image(vertices: np.ndarray, pose: np.ndarray, crop: np.ndarray) -> np.ndarray:
@@ -46,14 +69,10 @@ def posed_in_image(vertices: np.ndarray, pose: np.ndarray, crop: np.ndarray) -> 
     Returns:
         (V, 3) float64, pixels of the original image (x, y) and pixels of depth (z).
     """
-    import roma
-    import torch
-
     v = np.asarray(vertices, dtype=np.float64)
     p = np.asarray(pose, dtype=np.float64).reshape(6)
     x0, y0, _, k = (float(c) for c in np.asarray(crop, dtype=np.float64).reshape(4))
-    R = roma.rotvec_to_rotmat(torch.as_tensor(p[1:4])).numpy()
-    cam = v @ R.T
+    cam = v @ _rotation(p[1:4]).T
     u = p[4] + p[0] * cam[:, 0]
     w = p[5] - p[0] * cam[:, 1]
     return np.stack([x0 + (u + 0.5) / k, y0 + (w + 0.5) / k, -p[0] * cam[:, 2] / k], axis=1)
@@ -79,6 +98,8 @@ class Prediction:
     image_shape: (H, W) of the original image.
     passes: network passes run (1 + refinements).
     info: extra plain-typed facts for the JSON (checkpoint, detector score, ...).
+    mesh_source: which mesh ``vertices`` / ``pose`` are: "network" (the network's own) or the name of
+        the mesh consistency step that replaced them (``Predictor(mesh_fit=...)``).
     """
 
     landmarks: np.ndarray
@@ -94,6 +115,7 @@ class Prediction:
     image_shape: tuple = ()
     passes: int = 1
     info: dict = field(default_factory=dict)
+    mesh_source: str = MESH_SOURCE_NETWORK
 
     @property
     def face_found(self) -> bool:
@@ -102,26 +124,18 @@ class Prediction:
 
     def posed_vertices(self) -> np.ndarray:
         """(V, 3) vertices rotated into the camera frame (template units, y up)."""
-        import roma
-        import torch
-
-        R = roma.rotvec_to_rotmat(torch.as_tensor(self.pose[1:4])).numpy()
-        return self.vertices @ R.T
+        return self.vertices @ _rotation(self.pose[1:4]).T
 
     def save_mesh(self, path: str | Path, posed: bool = False) -> Path:
         """Write the mesh as .obj: canonical frame, or with ``posed=True`` in image pixels."""
-        from cariface.geometry.template import write_obj
-
         return write_obj(path, self.vertices_image if posed else self.vertices, self.faces)
 
     def pose_dict(self) -> dict:
         """Pose in readable units: scale (image px per template unit), yaw/pitch/roll degrees, translation px."""
-        import roma
-        import torch
-
+        # geometry.camera is built on roma: loaded on first use, as in _rotation
         from cariface.geometry.camera import matrix_to_euler
 
-        R = roma.rotvec_to_rotmat(torch.as_tensor(self.pose[1:4], dtype=torch.float64))
+        R = torch.as_tensor(_rotation(self.pose[1:4]))
         yaw, pitch, roll = (math.degrees(float(a)) for a in matrix_to_euler(R))
         x0, y0, _, k = (float(c) for c in self.crop)
         return {
@@ -144,6 +158,7 @@ class Prediction:
             "crop": dict(zip(("x0", "y0", "side", "scale"), (float(c) for c in self.crop))),
             "passes": int(self.passes),
             "num_vertices": int(len(self.vertices)),
+            "mesh_source": str(self.mesh_source),
             **self.info,
         }
 
@@ -157,13 +172,6 @@ class Prediction:
         Returns:
             {suffix: path} of the files written.
         """
-        import cv2
-
-        from cariface.data.formats import write_landmarks
-        from cariface.eval.plots import draw_prediction
-        from cariface.geometry.template import write_obj
-        from cariface.utils.files import atomic_path, atomic_write_text
-
         if self.vertices_image is None:
             raise ValueError("Prediction.save needs vertices_image (made by cariface.api.Predictor)")
         out = Path(folder)
@@ -172,6 +180,9 @@ class Prediction:
         files[".obj"] = write_obj(out / f"{name}.obj", self.vertices_image, self.faces)
         files["_canonical.obj"] = write_obj(out / f"{name}_canonical.obj", self.vertices, self.faces)
         if image is not None:
+            # the plotting module loads matplotlib (about a second): only when an overlay is drawn
+            from cariface.eval.plots import draw_prediction
+
             pic = draw_prediction(image, self.landmarks, self.vertices_image[:, :2], self.faces)
             with atomic_path(out / f"{name}_overlay.jpg") as tmp:
                 if not cv2.imwrite(str(tmp), cv2.cvtColor(pic, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 90]):
@@ -179,3 +190,26 @@ class Prediction:
             files["_overlay.jpg"] = out / f"{name}_overlay.jpg"
         files[".json"] = atomic_write_text(out / f"{name}.json", json.dumps(self.to_json(), indent=1))
         return files
+
+
+def prediction_from(output: NetOutput, i: int, crop: np.ndarray, image_shape: tuple, faces: np.ndarray,
+                    box: np.ndarray | None, box_source: str, passes: int, info: dict,
+                    mesh_source: str = MESH_SOURCE_NETWORK) -> Prediction:
+    """Face ``i`` of a network output (its mesh decoded), whose last crop was ``crop``, as a Prediction.
+
+    Args:
+        output: the :class:`~cariface.model.net_output.NetOutput` of the pictures' last passes.
+        i: the face's row; crop: (4,) its last crop; image_shape: (H, W) of its picture.
+        faces: (F, 3) the template's triangles; box, box_source: where its first crop came from.
+        passes: network passes it had; info: plain facts for the JSON; mesh_source: see :class:`Prediction`.
+    """
+    lm_crop = output.landmarks[i].double().cpu().numpy()
+    verts = output.vertices[i].double().cpu().numpy()
+    pose = output.pose[i].double().cpu().numpy()
+    crop = np.asarray(crop, dtype=np.float64)
+    return Prediction(
+        landmarks=uncrop_landmarks(lm_crop, crop), vertices=verts, pose=pose, crop=crop, landmarks_crop=lm_crop,
+        faces=faces, landmark_ids=output.landmark_ids[i].cpu().numpy().astype(np.int64),
+        vertices_image=posed_in_image(verts, pose, crop), box=box, box_source=box_source,
+        image_shape=tuple(int(s) for s in image_shape[:2]), passes=int(passes), info=info, mesh_source=mesh_source,
+    )

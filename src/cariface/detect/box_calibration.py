@@ -10,7 +10,7 @@ landmark box, so a detector box is first mapped to the expected landmark box:
 with ``box_size`` the larger side of the detector box and ``size`` the larger
 side of the landmark box. The three numbers are fitted (medians, robust to the
 odd bad detection) on synthetic images whose landmarks are known
-(:func:`fit_calibration`; ``python -m cariface.detect.calibrate``), and the
+(:func:`fit_calibration`; ``python -m cariface.detect.calibrate_on_synthetic``), and the
 crop is then refined from the predicted landmarks.
 """
 

@@ -36,12 +36,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import roma
 import torch
 
-from cariface.geometry.deformation import combination_dr, sym_to_matrix
-from cariface.geometry.laplacian import ring_gram as ring_gram_of_edges
-from cariface.utils.lm import marquardt_steps
+from cariface.geometry.deformation import DeformationModel, combination_dr, sym_to_matrix
+from cariface.geometry.laplacian import ring_gram
+from cariface.geometry.rotation import exp_so3, left_jacobian_matrix
+from cariface.utils.levenberg_marquardt import marquardt_steps
+
+from .reference_set import ReferenceSet, load_vertices
 
 __all__ = [
     "RingData",
@@ -51,45 +53,15 @@ __all__ = [
     "edge_energy",
     "fit_combination",
     "fit_meshes",
-    "left_jacobian",
-    "ring_gram",
-    "skew",
     "target_statistics",
 ]
 
 
-def skew(v: torch.Tensor) -> torch.Tensor:
-    """Cross-product matrix: ``(..., 3) -> (..., 3, 3)`` with ``skew(a) @ b == a x b``."""
-    x, y, z = v.unbind(-1)
-    o = torch.zeros_like(x)
-    return torch.stack(
-        (torch.stack((o, -z, y), -1), torch.stack((z, o, -x), -1), torch.stack((-y, x, o), -1)), -2
-    )
-
-
 def _axial2(m: torch.Tensor) -> torch.Tensor:
-    """``(M21 - M12, M02 - M20, M10 - M01)`` of ``(..., 3, 3)`` matrices: ``<skew(g), M> = g . _axial2(M)``."""
+    """``(M21 - M12, M02 - M20, M10 - M01)`` of ``(..., 3, 3)`` matrices: ``<[g]x, M> = g . _axial2(M)``."""
     return torch.stack(
         (m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]), -1
     )
-
-
-def left_jacobian(phi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Coefficients of the SO(3) left Jacobian ``J = I + a [phi]x + b [phi]x^2``.
-
-    Args:
-        phi: ``(..., 3)`` axis-angle, radians.
-    Returns:
-        ``a, b``: ``(...,)`` each; ``exp(phi + t v) = exp(t [J v]x) exp(phi) + O(t^2)``.
-    """
-    t2 = (phi * phi).sum(-1)
-    t = t2.sqrt()
-    small = t2 < 1e-6
-    ts = torch.where(small, torch.ones_like(t), t)
-    # Series below 1e-3 rad: the closed forms lose all digits to cancellation there.
-    a = torch.where(small, 0.5 - t2 / 24 + t2 * t2 / 720, (1 - torch.cos(ts)) / (ts * ts))
-    b = torch.where(small, 1 / 6 - t2 / 120 + t2 * t2 / 5040, (ts - torch.sin(ts)) / (ts * ts * ts))
-    return a, b
 
 
 @dataclass(frozen=True)
@@ -135,11 +107,6 @@ class RingData:
         return cls(e, torch.ones(e.shape[1], dtype=torch.float64), v[e[0]] - v[e[1]], int(v.shape[0]))
 
 
-def ring_gram(ring: RingData) -> torch.Tensor:
-    """``C_i = sum_j c_ij e_ij e_ij^T``: ``(V, 3, 3)`` float64."""
-    return ring_gram_of_edges(ring.edge_index[0], ring.edge_weight, ring.template_edges, ring.num_vertices)
-
-
 def target_statistics(
     ring: RingData, targets: torch.Tensor | None = None, *, target_edges: torch.Tensor | None = None
 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -166,14 +133,17 @@ def target_statistics(
 class CombinationBasis:
     """Reference DRs laid out for the normal equations of Eq. 5 (parameter axis last).
 
-    Build once per reference set and template (``CombinationBasis(dr_basis, ring_gram(ring))``)
-    and pass it to :func:`fit_combination` to fit many batches without redoing the set-up.
+    Build once per reference set and template (``CombinationBasis(dr_basis, ring)``) and pass it
+    to :func:`fit_combination` to fit many batches without redoing the set-up.
 
     Args:
-        dr_basis: ``(n, V, 9)`` float64 reference DRs. gram: ``(V, 3, 3)`` from :func:`ring_gram`.
+        dr_basis: ``(n, V, 9)`` float64 reference DRs.
+        ring: the template's :class:`RingData`; its one-ring Gram matrices ``C_i``
+            (:func:`cariface.geometry.laplacian.ring_gram`, ``(V, 3, 3)``) are kept as ``gram``.
     """
 
-    def __init__(self, dr_basis: torch.Tensor, gram: torch.Tensor) -> None:
+    def __init__(self, dr_basis: torch.Tensor, ring: RingData) -> None:
+        gram = ring_gram(ring.edge_index[0], ring.edge_weight, ring.template_edges, ring.num_vertices)
         n, nv, _ = dr_basis.shape
         self.n, self.nv = n, nv
         self.r = dr_basis[..., :3].permute(1, 2, 0).contiguous()  # (V, 3, n)
@@ -199,7 +169,7 @@ class CombinationBasis:
         phi = (self.r.reshape(-1, self.n) @ w_r.T).T.reshape(-1, self.nv, 3)
         s = (self.d.reshape(-1, self.n) @ w_s.T).T.reshape(-1, self.nv, 3, 3)
         s = s + torch.eye(3, dtype=s.dtype, device=s.device)
-        return phi, roma.rotvec_to_rotmat(phi), s
+        return phi, exp_so3(phi), s
 
 
 def _levi_civita(dtype, device) -> torch.Tensor:
@@ -227,7 +197,7 @@ def edge_energy(
     phi = torch.einsum("bl,lvk->bvk", w_r, dr_basis[..., :3])
     eye = torch.eye(3, dtype=dr_basis.dtype, device=dr_basis.device)
     s = eye + torch.einsum("bl,lvij->bvij", w_s, sym_to_matrix(dr_basis[..., 3:]) - eye)
-    t = roma.rotvec_to_rotmat(phi) @ s
+    t = exp_so3(phi) @ s
     i, j = ring.edge_index
     res = (targets[:, i] - targets[:, j]) - (t[:, i] @ ring.template_edges[:, :, None])[..., 0]
     return (ring.edge_weight * (res * res).sum(-1)).sum(-1)
@@ -240,11 +210,9 @@ def _normal_equations(basis: CombinationBasis, w_r, w_s, a, bm, hessian: bool = 
     """
     bsz, n, nv = w_r.shape[0], basis.n, basis.nv
     phi, rot, s = basis.transforms(w_r, w_s) if transforms is None else transforms
-    ca, cb = left_jacobian(phi)
-    k = skew(phi)
     eye = torch.eye(3, dtype=phi.dtype, device=phi.device)
     # Right Jacobian R^T J_left(phi) = J_left(-phi): dT/dw_R,l = R [J_r r_l]x S.
-    jr = eye - ca[..., None, None] * k + cb[..., None, None] * (k @ k)
+    jr = left_jacobian_matrix(-phi)
     sc = s @ basis.gram
     f = sc - rot.transpose(-1, -2) @ bm
     g_s = f.reshape(bsz, 1, nv * 9) @ basis.d.reshape(nv * 9, n)
@@ -338,7 +306,7 @@ def fit_combination(
         data = target_edges = target_edges.double()
     if not torch.isfinite(data).all():
         raise ValueError("targets contain NaN or inf")
-    basis = CombinationBasis(dr_basis.double(), ring_gram(ring)) if basis is None else basis
+    basis = CombinationBasis(dr_basis.double(), ring) if basis is None else basis
     gram = basis.gram
     a, bm = target_statistics(ring, targets, target_edges=target_edges)
     bsz, n = data.shape[0], basis.n
@@ -437,13 +405,9 @@ def fit_meshes(
     Returns:
         FitResult (all float64 CPU tensors).
     """
-    from .reference_set import ReferenceSet, load_vertices
-
     if isinstance(reference, ReferenceSet):
         basis_dr = reference.dr_tensor()
         if dm is None:
-            from cariface.geometry import DeformationModel
-
             dm = DeformationModel(reference.template)
     else:
         basis_dr = torch.as_tensor(np.asarray(reference) if not isinstance(reference, torch.Tensor) else reference)
@@ -462,7 +426,7 @@ def fit_meshes(
     if tg.ndim != 3 or tg.shape[1:] != (nv, 3):
         raise ValueError(f"targets must have shape (B, {nv}, 3), got {tuple(tg.shape)}")
     ring = RingData.from_model(dm)
-    prepared = CombinationBasis(basis_dr, ring_gram(ring)) if basis is None else basis
+    prepared = CombinationBasis(basis_dr, ring) if basis is None else basis
     parts = []
     for k in range(0, tg.shape[0], max(1, int(batch_size))):
         chunk = tg[k : k + batch_size]

@@ -7,24 +7,26 @@ its figures (same crops, same metrics, same CED, same ms / image timing):
 
 * when fitting starts it reads the training split's crops without augmentation
   (the data module's evaluation transform; ``max_train`` evenly spread), trains
-  :class:`~cariface.eval.ert_baseline.ERTBaseline` on them, and caches the
+  :class:`~cariface.model.baselines.ert_predictor.ERTBaseline` on them, and caches the
   predictor in ``cache_dir`` (default ``$CARIFACE_CACHE/ert``) under a hash of
   the crops, their landmarks and the options, so a rerun on the same data
   reads it back instead of training again;
 * validation and test predict each crop's landmarks inside the oracle box of
-  its ground-truth landmarks (the ERT protocol of :mod:`cariface.eval.ert_baseline`;
+  its ground-truth landmarks (the ERT protocol of :mod:`cariface.model.baselines.ert_predictor`;
   the network's crop is itself made from that box).
 
 The predictor lives outside the state dict; a checkpoint carries its bytes
 (``checkpoint["cariface_ert"]``, a uint8 tensor plus its box settings, so it
 still loads with ``weights_only=True``), and the generic
-:func:`cariface.model.checkpoint.load_module` rebuilds the module with it
+:func:`cariface.model.module_classes.load_module` rebuilds the module with it
 (:meth:`ERTModule.from_checkpoint_dict`), as ``evaluate`` does for the network.
 """
 
 from __future__ import annotations
 
+import json
 import logging
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -34,7 +36,15 @@ import numpy as np
 import torch
 
 from cariface.assets import load_template
-from cariface.model.module import TIMED_TEST_BATCHES, _plain, denormalize_images, median_ms_per_image
+from cariface.eval.baselines import landmark_boxes
+from cariface.eval.metrics import landmark_errors
+from cariface.geometry.template import template_to_tensors
+from cariface.model.baselines.ert_predictor import ERTBaseline
+from cariface.model.checkpoint import MODULE_KEY, TEMPLATE_KEY, class_name
+from cariface.model.hparams import plain
+from cariface.model.test_outputs import TIMED_TEST_BATCHES, denormalize_images, median_ms_per_image
+from cariface.utils.cache import ContentHash
+from cariface.utils.files import cache_root
 
 log = logging.getLogger(__name__)
 
@@ -44,8 +54,6 @@ ERT_KEY = "cariface_ert"
 
 def _predictor_bytes(baseline) -> dict:
     """{predictor: uint8 tensor of the dlib .dat, pad, upsample} of an ERTBaseline."""
-    import tempfile
-
     with tempfile.TemporaryDirectory() as tmp:
         path = baseline.save(Path(tmp) / "ert.dat")
         data = path.read_bytes()
@@ -54,11 +62,6 @@ def _predictor_bytes(baseline) -> dict:
 
 
 def _predictor_from_bytes(node: dict, where: str):
-    import json
-    import tempfile
-
-    from cariface.eval.ert_baseline import ERTBaseline
-
     if not isinstance(node, dict) or not isinstance(node.get("predictor"), torch.Tensor):
         raise ValueError(f"{where}: {ERT_KEY} must hold the predictor bytes as a uint8 tensor")
     with tempfile.TemporaryDirectory() as tmp:
@@ -100,7 +103,7 @@ class ERTModule(L.LightningModule):
         if network_settings:
             log.info("ERTModule: network settings %s do not apply to ERT", sorted(network_settings))
         self.save_hyperparameters({"template": str(template), "image_size": int(image_size),
-                                   "options": _plain(options) or {}, "max_train": max_train,
+                                   "options": plain(options) or {}, "max_train": max_train,
                                    "cache_dir": cache_dir, "test_keep_images": int(test_keep_images)})
         self.template = load_template(template_obj if template_obj is not None else template)
         self.baseline = None
@@ -111,11 +114,8 @@ class ERTModule(L.LightningModule):
 
     # ---------------------------------------------------------- checkpoints
     def on_save_checkpoint(self, checkpoint: dict) -> None:
-        from cariface.geometry.template import template_to_tensors
-        from cariface.model.checkpoint import MODULE_KEY, TEMPLATE_KEY, module_target
-
         checkpoint[TEMPLATE_KEY] = template_to_tensors(self.template)
-        checkpoint[MODULE_KEY] = module_target(self)
+        checkpoint[MODULE_KEY] = class_name(self)
         if self.baseline is not None:
             checkpoint[ERT_KEY] = _predictor_bytes(self.baseline)
 
@@ -126,9 +126,7 @@ class ERTModule(L.LightningModule):
     @classmethod
     def from_checkpoint_dict(cls, ckpt: dict, overrides: dict | None = None, map_location="cpu",
                              where: str = "checkpoint") -> ERTModule:
-        """The module of a loaded checkpoint dict (``cariface.model.checkpoint.load_module``'s ERT branch)."""
-        from cariface.model.checkpoint import TEMPLATE_KEY
-
+        """The module of a loaded checkpoint dict (``cariface.model.module_classes.load_module``'s ERT branch)."""
         hp = dict(ckpt["hyper_parameters"])
         hp.update(overrides or {})
         tpl = load_template(ckpt[TEMPLATE_KEY]) if TEMPLATE_KEY in ckpt else None
@@ -155,10 +153,6 @@ class ERTModule(L.LightningModule):
         return np.stack(images), np.stack(lms), names
 
     def on_fit_start(self) -> None:
-        from cariface.eval.ert_baseline import ERTBaseline
-        from cariface.utils.cache import ContentHash
-        from cariface.utils.files import cache_root
-
         images, lms, names = self._training_crops()
         key = ContentHash(_VERSION).array(images).array(lms).settings(self.hparams.options).hexdigest()
         folder = Path(self.hparams.cache_dir) if self.hparams.cache_dir else cache_root() / "ert"
@@ -180,8 +174,6 @@ class ERTModule(L.LightningModule):
 
     # ----------------------------------------------------------------- eval
     def _predict(self, batch) -> tuple[np.ndarray, float]:
-        from cariface.eval.baselines import landmark_boxes
-
         if self.baseline is None:
             raise ValueError("ERTModule has no trained predictor: run fit first (python -m cariface.train)")
         images = denormalize_images(batch["image"])
@@ -190,8 +182,6 @@ class ERTModule(L.LightningModule):
         return pred, 1000.0 * (time.perf_counter() - start) / len(images)
 
     def _eval(self, batch, stage: str):
-        from cariface.eval.metrics import landmark_errors
-
         pred, ms = self._predict(batch)
         gt = batch["landmarks"].cpu().double().numpy()
         errs = landmark_errors(pred, gt)

@@ -10,16 +10,13 @@ import trimesh
 
 from cariface.geometry import DeformationModel, Template
 from cariface.geometry.deformation import combination_dr, matrix_to_sym, sym_to_matrix
-from cariface.space.fitting import (
+from cariface.space.reference_weights import (
     CombinationBasis,
     RingData,
     _normal_equations,
     edge_energy,
     fit_combination,
     fit_meshes,
-    left_jacobian,
-    ring_gram,
-    skew,
     target_statistics,
 )
 from cariface.space.reference_set import reference_set_from_meshes
@@ -65,7 +62,7 @@ def test_normal_equations_match_autograd(sphere_ring):
     verts = ring.template_edges.new_tensor(trimesh.creation.icosphere(1).vertices)
     target = verts + 0.3 * torch.randn(nv, 3, dtype=torch.float64, generator=gen)
     w = torch.cat((0.5 * torch.randn(n, dtype=torch.float64, generator=gen), 0.5 * torch.randn(n, dtype=torch.float64, generator=gen)))
-    basis = CombinationBasis(dr, ring_gram(ring))
+    basis = CombinationBasis(dr, ring)
     a, bm = target_statistics(ring, target[None])
     jtj, jtr, energy = _normal_equations(basis, w[None, :n], w[None, n:], a, bm)
 
@@ -84,21 +81,6 @@ def test_normal_equations_match_autograd(sphere_ring):
     torch.testing.assert_close(jtr[0], jac.T @ res, rtol=1e-10, atol=1e-10)
     torch.testing.assert_close(energy[0], (res * res).sum(), rtol=1e-10, atol=1e-10)
     torch.testing.assert_close(energy, edge_energy(w[None, :n], w[None, n:], dr, ring, target[None]))
-
-
-@pytest.mark.parametrize("scale", [1e-5, 0.3, 2.5])
-def test_left_jacobian_is_the_derivative_of_exp(scale):
-    gen = torch.Generator().manual_seed(1)
-    phi = scale * torch.randn(6, 3, dtype=torch.float64, generator=gen)
-    v = torch.randn(6, 3, dtype=torch.float64, generator=gen)
-    a, b = left_jacobian(phi)
-    k = skew(phi)
-    jl = torch.eye(3, dtype=torch.float64) + a[:, None, None] * k + b[:, None, None] * (k @ k)
-    t = 1e-6
-    rp = roma.rotvec_to_rotmat(phi + t * v)
-    rm = roma.rotvec_to_rotmat(phi - t * v)
-    numeric = (rp - rm) / (2 * t) @ roma.rotvec_to_rotmat(phi).transpose(-1, -2)
-    torch.testing.assert_close(numeric, skew((jl @ v[..., None])[..., 0]), rtol=0, atol=1e-8)
 
 
 def test_random_combination_is_recovered(sphere_ring):

@@ -1,9 +1,13 @@
-"""``python -m cariface.detect.calibrate --root SYNTH_DIR``: fit a detector's box calibration.
+"""``python -m cariface.detect.calibrate_on_synthetic root=SYNTH_DIR``: fit a detector's box calibration.
+
+    python -m cariface.detect.calibrate_on_synthetic root=SYNTH_DIR detector=blazeface num=300 upscale=2
+
+(Hydra, ``conf/calibrate_on_synthetic.yaml``; ``--help`` lists the options.)
 
 Runs the detector on labelled images of a set in the release layout (what
 ``cariface.synth`` writes: synthetic caricatures with exact landmarks), keeps
 the best box of each image where one was found, and fits
-:class:`~cariface.detect.calibration.BoxCalibration` (medians). Prints the
+:class:`~cariface.detect.box_calibration.BoxCalibration` (medians). Prints the
 numbers to put in :mod:`cariface.detect.detectors`, the detection rate, and
 how far the calibrated box's centre and size land from the landmark box's.
 Never run it on the real development caricatures: they measure, they do not fit.
@@ -11,15 +15,18 @@ Never run it on the real development caricatures: they measure, they do not fit.
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 
+import cv2
+import hydra
 import numpy as np
+from omegaconf import DictConfig
 
 from cariface.data.formats import read_image, read_release
-from cariface.detect.calibration import BoxCalibration, fit_calibration
+from cariface.detect.box_calibration import BoxCalibration, fit_calibration
 from cariface.detect.detectors import make_detector
+from cariface.utils.files import atomic_write_text
 
 
 def calibrate(root, detector: str = "dlib_hog", split: str = "train", num: int = 300, upscale: float = 1.0) -> dict:
@@ -34,8 +41,6 @@ def calibrate(root, detector: str = "dlib_hog", split: str = "train", num: int =
     Returns:
         dict with the calibration, ``found`` / ``images``, seconds per image and the residual spread.
     """
-    import cv2
-
     det = make_detector(detector, calibration=BoxCalibration())
     recs, _ = read_release(root, split, on_bad_sample="skip")
     recs = recs[: int(num)]
@@ -65,15 +70,19 @@ def calibrate(root, detector: str = "dlib_hog", split: str = "train", num: int =
             "median_size_error": float(np.median(size_err)), "root": str(root), "upscale": upscale}
 
 
-def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--root", required=True, help="release-layout folder of labelled synthetic images")
-    ap.add_argument("--detector", default="dlib_hog")
-    ap.add_argument("--split", default="train")
-    ap.add_argument("--num", type=int, default=300)
-    ap.add_argument("--upscale", type=float, default=1.0)
-    args = ap.parse_args(argv)
-    print(json.dumps(calibrate(args.root, args.detector, args.split, args.num, args.upscale), indent=1))
+def run(cfg: DictConfig) -> dict:
+    """:func:`calibrate` with the config's options; prints its JSON (and writes it to ``cfg.out`` when set)."""
+    result = calibrate(cfg.root, str(cfg.detector), str(cfg.split), int(cfg.num), float(cfg.upscale))
+    text = json.dumps(result, indent=1)
+    print(text)
+    if cfg.get("out"):
+        atomic_write_text(cfg.out, text + "\n")
+    return result
+
+
+@hydra.main(config_path="../conf", config_name="calibrate_on_synthetic", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    run(cfg)
 
 
 if __name__ == "__main__":
