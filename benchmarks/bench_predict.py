@@ -27,32 +27,35 @@ import tempfile
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
+
+from cariface.api import Predictor, list_images
+from cariface.data.formats import read_image
+from cariface.detect import make_detector
+from cariface.export import OnnxLandmarks, export_onnx
+from cariface.geometry.template import template_to_tensors
+from cariface.inference.faces import crop_tensor
+from cariface.model.checkpoint import TEMPLATE_KEY
+from cariface.model.input_spec import INPUT_KEY, InputSpec
+from cariface.model.module import CariFaceModule
 
 REPO = Path(__file__).resolve().parents[1]
 
 
 def _model(ckpt: str | None, image_size: int):
-    from cariface import Predictor
-
     if ckpt:
         return Predictor.from_checkpoint(ckpt, refine_passes=0), str(ckpt), None
-    from cariface.model.module import CariFaceModule
-
     m = CariFaceModule(template="bfm", image_size=image_size, encoder={"arch": "resnet18"}, pca_init=False)
     return Predictor(m, refine_passes=0), f"untrained ResNet-18, bfm template, {image_size} px", m
 
 
 def _images(folder: str | None, n: int) -> list[Path]:
-    from cariface.api import list_images
-
     root = Path(folder) if folder else REPO.parent / "shared/reference/caricature_data_dev"
     if root.is_dir():
         return list_images(root)[:n]
-    import cv2
-
-    sys.path.insert(0, str(REPO))
+    sys.path.insert(0, str(REPO))  # the test helper's pictures: the repository must be importable first
     from tests.api.conftest import face_picture
 
     out = Path(tempfile.mkdtemp(prefix="bench_predict_"))
@@ -135,14 +138,7 @@ def main(argv=None) -> None:
             ap.error("--clock cpu counts the calling thread only: use it with --threads 1")
         global CLOCK
         CLOCK = time.thread_time
-        import cv2
-
         cv2.setNumThreads(0)  # OpenCV's own pool would do the crops' work where this clock does not look
-
-    from cariface.data.formats import read_image
-    from cariface.detect import make_detector
-    from cariface.export import OnnxLandmarks, export_onnx
-    from cariface.inference.faces import crop_tensor
 
     pred, label, module = _model(args.ckpt, args.image_size)
     net = pred.model
@@ -236,8 +232,6 @@ def main(argv=None) -> None:
 def _refined_row(pred, rgbs, detector: str | None, crop: torch.Tensor, flips: bool, rounds: int) -> None:
     """Whole predictions, one image at a time, with the checkpoint's refinement, against the backbone
     (on the crop and its mirror with the flip) run once per pass each image had."""
-    from cariface import Predictor
-
     rec = Predictor(pred.model, spec=pred.spec, detector=detector, network_batch=pred.network_batch,
                     recommended=pred.recommended)
     firsts = [rec.find_face(im) for im in rgbs]  # detection is not timed
@@ -278,10 +272,6 @@ def _head_points(net) -> str:
 
 def _save_untrained(model, path: Path) -> None:
     """A checkpoint dict like a training run's, for the untrained benchmark model."""
-    from cariface.geometry.template import template_to_tensors
-    from cariface.model.checkpoint import TEMPLATE_KEY
-    from cariface.model.input_spec import INPUT_KEY, InputSpec
-
     hp = dict(model.hparams)
     torch.save({"state_dict": model.state_dict(), "hyper_parameters": hp,
                 TEMPLATE_KEY: template_to_tensors(model.template),

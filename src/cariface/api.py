@@ -15,7 +15,9 @@ detector's calibrated box, or the whole picture) -> crop -> network
 predicted landmarks (not for given landmarks; with ``refine_tol``, until the crop stops
 moving; with ``refine_context``, the refinement crops show only a square of that many times
 the predicted landmark box, the rest painted flat) -> the mesh consistency step
-(``mesh_fit``, none by default) -> :class:`~cariface.inference.prediction.Prediction` -> files.
+(``mesh_fit``: by default the network's mesh and pose are fitted to its landmarks and the
+landmarks written are the fitted mesh's projections, :mod:`cariface.inference.consistency`)
+-> :class:`~cariface.inference.prediction.Prediction` -> files.
 
 Everything about the input (crop size, crop scale, border, normalisation) comes from
 the checkpoint (:class:`cariface.model.input_spec.InputSpec`). Loading uses
@@ -35,6 +37,7 @@ from torch.utils.data import DataLoader
 
 from cariface.version import __version__
 from cariface.detect import make_detector
+from cariface.inference.consistency import resolve_mesh_fit
 from cariface.inference.faces import FaceCrop, find_face
 from cariface.inference.folder import FolderImages, image_paths, no_cv_threads, pending, write_folder
 from cariface.inference.images import as_rgb, list_images
@@ -81,11 +84,14 @@ class Predictor:
         network_batch: at most this many faces per forward pass, larger batches go in chunks
             (:func:`cariface.model.chunks.faces_per_pass`); "auto": a few on the CPU, where a large
             batch runs slower per face (docs/benchmarks.md), no limit elsewhere; None: no limit.
-        mesh_fit: the mesh consistency step: None (write the network's own mesh) or a callable
-            ``mesh_fit(network, crops (B, 3, S, S), output) -> output`` run once on every picture's
-            last pass (its crops and :class:`~cariface.model.net_output.NetOutput`, mesh included);
-            the mesh, pose, ids and landmarks it returns are written, and ``Prediction.mesh_source``
-            (``NAME.json``) names it by its ``mesh_source`` attribute (default "mesh_fit").
+        mesh_fit: the mesh consistency step: "fit" (the default:
+            :class:`~cariface.inference.consistency.MeshConsistency`, where the network has a DR
+            decoder), "network" or None (write the network's own mesh, whose projected landmarks
+            differ from the written ones), or a callable ``mesh_fit(network, crops (B, 3, S, S),
+            output) -> output`` run once on every picture's last pass (its crops and
+            :class:`~cariface.model.net_output.NetOutput`, mesh included); the mesh, pose, ids and
+            landmarks it returns are written, and ``Prediction.mesh_source`` (``NAME.json``) names it
+            by its ``mesh_source`` attribute ("fit" for the default step).
         recommended: the checkpoint's ``model.predict_refine`` (None: a wrapping module's own
             hyper-parameters', or no refinement).
     """
@@ -93,7 +99,7 @@ class Predictor:
     def __init__(self, model, spec: InputSpec | None = None, detector=None, refine_passes: int | None = None,
                  device: str | torch.device = "cpu", checkpoint: str | None = None, crop_scale: float | None = None,
                  refine_context: float | str | None = "checkpoint", refine_tol: float | str | None = "checkpoint",
-                 network_batch: int | str | None = "auto", mesh_fit: MeshFit | None = None,
+                 network_batch: int | str | None = "auto", mesh_fit: MeshFit | str | None = "fit",
                  recommended: dict | None = None):
         net = getattr(model, "net", model)  # a CariFaceModule holds its network as .net
         if recommended is None and hasattr(model, "hparams"):
@@ -116,9 +122,7 @@ class Predictor:
         chosen = check_refine({"passes": refine_passes, "context": refine_context, "tol": refine_tol}, "refine_")
         self.refine_passes, self.refine_context = chosen["passes"], chosen["context"]
         self.refine_tol = chosen["tol"]
-        if mesh_fit is not None and not callable(mesh_fit):
-            raise ValueError(f"mesh_fit must be None or a callable (network, crops, output) -> output, "
-                             f"got {mesh_fit!r}")
+        mesh_fit = resolve_mesh_fit(mesh_fit, self.model)
         self.mesh_fit = mesh_fit
         self.mesh_source = (MESH_SOURCE_NETWORK if mesh_fit is None
                             else str(getattr(mesh_fit, "mesh_source", "mesh_fit")))

@@ -27,7 +27,8 @@ def run(cfg: DictConfig) -> dict:
                                      refine_passes=None if passes is None else int(passes),
                                      refine_context=cfg.get("refine_context"),
                                      refine_tol=cfg.get("refine_tol", "checkpoint"),
-                                     network_batch=cfg.get("network_batch", "auto"))
+                                     network_batch=cfg.get("network_batch", "auto"),
+                                     mesh_fit=cfg.get("mesh_fit", "fit"))
     out = Path(cfg.out)
     if cfg.get("box") is not None or cfg.get("landmarks") is not None:
         paths = list_images(cfg.input)

@@ -339,3 +339,38 @@ def test_blazeface_in_folder_workers_matches_this_process(tiny_ckpt, face_model,
         assert here[p].box_source == there[p].box_source
         if here[p].face_found:
             np.testing.assert_allclose(there[p].info["detector_box"], here[p].info["detector_box"], atol=1e-4)
+
+
+def test_mesh_fit_hook_sees_each_pictures_last_pass_and_what_it_returns_is_written(tiny_ckpt, tmp_path):
+    """Predictor(mesh_fit=f): f(network, crops, output) runs once per batch on every picture's last pass (the
+    crops it saw, the output with its mesh); its output is what the Prediction holds and NAME.json names it."""
+    from cariface import Predictor
+    from cariface.inference.faces import crop_tensor
+
+    calls = []
+
+    def shift(network, crops, out):
+        calls.append((network, crops.clone(), out))
+        return out._replace(vertices=out.vertices + 1.0)
+
+    shift.mesh_source = "shifted"
+    plain = Predictor.from_checkpoint(tiny_ckpt, refine_passes=1)
+    hooked = Predictor.from_checkpoint(tiny_ckpt, refine_passes=1, mesh_fit=shift)
+    images = [face_picture(seed=s) for s in range(3)]
+    boxes = [(20, 10, 100, 80), (25, 15, 95, 75), None]
+    ref, got = plain.predict_batch(images, boxes), hooked.predict_batch(images, boxes)
+    assert len(calls) == 1
+    network, crops, out = calls[0]
+    assert network is hooked.model and crops.shape == (3, 3, 32, 32) and out.vertices.shape[0] == 3
+    for img, p, q, c in zip(images, ref, got, crops):
+        assert p.passes == q.passes == 2
+        # no context mask: the last pass saw the plain crop of the prediction's last square
+        torch.testing.assert_close(c, crop_tensor(img, q.crop, 32))
+        np.testing.assert_allclose(q.vertices, p.vertices + 1.0, atol=1e-5)
+        np.testing.assert_allclose(q.landmarks, p.landmarks)
+        assert (p.mesh_source, q.mesh_source) == ("network", "shifted")
+    for pred, want in ((ref[0], "network"), (got[0], "shifted")):
+        files = pred.save(tmp_path / want, "face")
+        assert json.loads(files[".json"].read_text())["mesh_source"] == want
+    with pytest.raises(ValueError, match="mesh_fit"):
+        Predictor.from_checkpoint(tiny_ckpt, mesh_fit=3)

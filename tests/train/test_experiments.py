@@ -10,7 +10,8 @@ from .conftest import EXPERIMENTS, TOY_OVERRIDES, compose_cfg, use_toy_data
 @pytest.mark.parametrize("name", EXPERIMENTS)
 def test_experiment_composes(name, tmp_path):
     cfg = compose_cfg([f"+experiment={name}"], tmp_path)
-    modules = ("CariFaceModule", "FixedDRPCAModule", "VertexPCAModule", "LandmarkPCAModule", "ERTModule")
+    modules = ("CariFaceModule", "FixedDRPCAModule", "VertexPCAModule", "LandmarkPCAModule", "ERTModule", "DANModule",
+               "VCNNModule")
     assert cfg.model._target_.endswith(modules if name.startswith("table2_") else ("CariFaceModule",))
     assert cfg.trainer.max_steps > 0 or name == "table2_ert"  # ERT: one epoch of one batch, nothing to step
     assert cfg.data.template == cfg.template == cfg.model.template
@@ -81,6 +82,8 @@ def test_fast_dev_run(name, tmp_path, needs_face_model):
         "data.synthetic.num_samples=16", "++data.synthetic.image_size=64", "data.image_size=64",
         "data.batch_size=2", "data.num_workers=0", "logger=none",
     ] + ([] if name == "table2_ert" else ["model.pca.max_meshes=16"])  # ERT builds no DR PCA
+    if name == "table2_dan":  # its two VGG stages at the crops' 64 px (not 112) and a quarter of the width
+        extra += ["model.encoder.input_size=64", "model.encoder.width=16"]
     # an experiment (appended last by +experiment=) wins over debug's settings, the command line over both
     cfg = compose_cfg([f"+experiment={name}", "debug=fdr", "trainer.accelerator=cpu", *extra], tmp_path)
     metrics, objects = train(cfg)

@@ -16,7 +16,10 @@ TABLE2 = {
     "table2_vpca": "VertexPCAModule",
     "table2_lpca": "LandmarkPCAModule",
     "table2_ert": "ERTModule",
+    "table2_dan": "DANModule",
+    "table2_vcnn": "VCNNModule",
 }
+REGRESSORS = {"table2_dan": "dan", "table2_vcnn": "vcnn"}  # 2D landmark regressors: their own CNN, no mesh
 
 
 @pytest.mark.parametrize("name", sorted(TABLE2))
@@ -25,7 +28,7 @@ def test_table2_experiment_composes(name, tmp_path):
     assert cfg.model._target_.endswith(TABLE2[name])
     assert cfg.data.image_size == 224 and cfg.data.batch_size == 32  # the same data as the paper row
     if name != "table2_ert":
-        assert cfg.model.encoder.arch == "resnet34" and cfg.trainer.max_steps == 2000
+        assert cfg.model.encoder.arch == REGRESSORS.get(name, "resnet34") and cfg.trainer.max_steps == 2000
 
 
 def _toy_cfg(name, out, tmp_path):
@@ -33,13 +36,18 @@ def _toy_cfg(name, out, tmp_path):
         over = [o for o in TOY_OVERRIDES if not o.startswith("model.")]
         over += ["model.options.cascade_depth=2", "model.options.num_trees_per_cascade_level=10",
                  "model.options.oversampling_amount=2", f"model.cache_dir={tmp_path / 'ert'}"]
+    elif name in REGRESSORS:  # the row's own CNN, small (model.encoder holds its settings)
+        over = [o for o in TOY_OVERRIDES if not o.startswith("model.encoder.")]
+        over += ["model.pca_init=true", "trainer.max_steps=2", "trainer.val_check_interval=1"]
+        if name == "table2_dan":
+            over += ["model.encoder.input_size=32", "model.encoder.width=8"]
     else:
         over = [*TOY_OVERRIDES, "model.pca_init=true", "model.pca.source=encoded",  # fitted DRs need the built-in template
                 "trainer.max_steps=2", "trainer.val_check_interval=1"]
     return use_toy_data(compose_cfg([f"+experiment={name}", *over], out))
 
 
-@pytest.mark.slow  # five real runs; about a minute of CPU
+@pytest.mark.slow  # seven real runs; about a minute of CPU
 def test_table2_methods_train_and_tabulate(tmp_path):
     """Each method really trains (2 steps; ERT one fit) and is tested; the summary has one row per method."""
     from cariface.eval.report import summarize_sweep
@@ -57,7 +65,7 @@ def test_table2_methods_train_and_tabulate(tmp_path):
         if name in ("table2_drpca", "table2_vpca", "table2_lpca"):
             # the fixed basis was built from the training split and is not trained
             assert model.net.decoder.basis.abs().sum() > 0 and not list(model.net.decoder.parameters())
-        if name == "table2_lpca":
+        if name in ("table2_lpca", *REGRESSORS):
             assert "test/vertex_rmse" not in saved  # no mesh, no vertex figure
         (out / ".hydra").mkdir(exist_ok=True)  # what a Hydra multirun leaves next to each job
         (out / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump([f"+experiment={name}"]))

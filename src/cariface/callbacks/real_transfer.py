@@ -125,6 +125,7 @@ class RealTransfer(L.Callback):
         import torch
 
         from cariface.eval.metrics import landmark_errors
+        from cariface.eval.real_mesh import can_give_meshes
         from cariface.eval.transfer import predict_real, real_figures, refined_predictions
 
         real = self._set(pl_module, scale)
@@ -140,7 +141,8 @@ class RealTransfer(L.Callback):
                                                refine_tol=tol)
             figs = real_figures(pred, real.gt, prefix)
             self.last_mesh_rows = []
-            scorer = self.mesh_scorer() if refine is None else None
+            # the rows without a mesh (L-PCA, DAN, VCNN: their "vertices" are the 68 points) have none to score
+            scorer = self.mesh_scorer() if refine is None and can_give_meshes(pl_module) else None
             if scorer is not None:
                 from cariface.eval.real_mesh import predict_meshes, rows_figures
 

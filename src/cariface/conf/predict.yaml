@@ -14,6 +14,8 @@ refine_context: checkpoint # in refinement passes, paint outside this x the pred
                            # for models trained with data.augment.context_p > 0; null: no mask; cariface.data.context)
 refine_tol: checkpoint     # stop refining an image once its crop moves by less than this (e.g. 0.01 = 1 % of the
                            # crop side; refine_passes is then the most; null: every pass runs)
+mesh_fit: fit              # fit: the mesh and pose fitted to the landmarks, which are then its projections (the
+                           # .txt and the .obj agree) | network: the network's own mesh; docs/predict.md
 box: null                  # [x_min, y_min, x_max, y_max] px: your own face box (single image input)
 landmarks: null            # a 68-line "x y" file to crop around (single image input)
 redo: false                # predict again images whose NAME.json exists

@@ -23,6 +23,7 @@ prints NME per crop scale and per region and writes ``transfer.json``,
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import logging
 from dataclasses import dataclass
@@ -32,16 +33,20 @@ from typing import Any
 import numpy as np
 import torch
 
-from cariface.data.crop import uncrop_landmarks
+from cariface.data.crop import crop_landmarks, uncrop_landmarks
 from cariface.data.formats import read_caricature_data, read_image
+from cariface.eval.baselines import mean_shape_baseline
 from cariface.eval.metrics import landmark_errors, summarize
-from cariface.eval.regions import region_errors, region_summary
+from cariface.eval.plots import draw_landmarks_grid, plot_bias, plot_ced, to_uint8_images
+from cariface.eval.regions import REGIONS, landmark_bias, region_errors, region_summary
+from cariface.eval.report import write_per_image_csv
 from cariface.inference.faces import crop_tensor, find_face
 from cariface.inference.refinement import refine
 from cariface.model.checkpoint import load_checkpoint, network_from_checkpoint
 from cariface.model.input_spec import InputSpec
 from cariface.model.landmark_head import HEAD_POINTS
 from cariface.model.net_output import concat_outputs
+from cariface.utils.files import atomic_write_text
 
 log = logging.getLogger(__name__)
 
@@ -216,8 +221,6 @@ def score_checkpoint(ckpt: str | Path, folder: str | Path, scales=(1.0, 1.2, 1.4
         res["gt"], res["names"] = real.gt, real.names
         if abs(float(s) - 1.2) < 1e-9 or "crops" not in res:  # kept for the overlay grid
             res["crops"], res["crop_boxes"] = real.images, real.crops
-    from cariface.eval.baselines import mean_shape_baseline
-
     tpl = model.template
     lm3d = np.asarray(tpl.vertices)[np.asarray(tpl.landmarks)]
     res["baseline_nme_iod"] = float(landmark_errors(mean_shape_baseline(lm3d, res["gt"]), res["gt"])["nme_iod"].mean())
@@ -225,11 +228,6 @@ def score_checkpoint(ckpt: str | Path, folder: str | Path, scales=(1.0, 1.2, 1.4
 
 
 def _write_outputs(out: Path, res: dict[str, Any], main_scale: float, synthetic_csv: Path | None) -> None:
-    from cariface.eval.plots import plot_bias, plot_ced
-    from cariface.eval.regions import landmark_bias
-    from cariface.eval.report import write_per_image_csv
-    from cariface.utils.files import atomic_write_text
-
     out.mkdir(parents=True, exist_ok=True)
     summary = {f"{s:g}": figs for s, figs in res["scales"].items()}
     summary["baseline_mean_shape_nme_iod"] = res.get("baseline_nme_iod")
@@ -248,15 +246,10 @@ def _write_outputs(out: Path, res: dict[str, Any], main_scale: float, synthetic_
               title=f"mean signed error over {len(gt)} real images, crop {main_scale:g}")
     curves = {f"real, crop {main_scale:g}": cols[f"nme_iod@{main_scale:g}"]}
     if synthetic_csv is not None:
-        import csv
-
         with open(synthetic_csv) as fh:
             curves["synthetic test"] = np.array([float(r["nme_iod"]) for r in csv.DictReader(fh)])
     plot_ced(curves, out / "transfer_ced.png", 0.3, key="nme_iod")
     if "crops" in res:
-        from cariface.data.crop import crop_landmarks
-        from cariface.eval.plots import draw_landmarks_grid, to_uint8_images
-
         n = min(25, len(res["names"]))
         boxes = res["crop_boxes"][:n]
         draw_landmarks_grid(to_uint8_images(res["crops"][:n], imagenet_normalized=True),
@@ -267,8 +260,6 @@ def _write_outputs(out: Path, res: dict[str, Any], main_scale: float, synthetic_
 
 def format_table(res: dict[str, Any]) -> str:
     """Markdown table: one row per crop scale, NME and per-region errors in percent."""
-    from cariface.eval.regions import REGIONS
-
     head = "| crop scale | NME iod | " + " | ".join(REGIONS) + " | FR@0.1 | bias share | box ratio |"
     lines = [head, "|" + " ---: |" * (len(REGIONS) + 5)]
     for s, f in res["scales"].items():

@@ -110,16 +110,23 @@ class _Faces:
 
     ``points(theta (b, P), ids (b, m))`` -> (b, m, 3) template-frame vertices of the DR
     ``dr_face + theta . directions``; ``jacobian(theta, ids)`` -> (b, m, 3, P) the chord
-    Jacobian (the one at ``theta = 0``, rows of the ids it was built for).
+    Jacobian (the one at ``theta = 0``, rows of the ids it was built for). ``view(idx)`` is the
+    same for some of the faces (the LM search evaluates subsets); every view shares one cache of
+    each face's last points, so a pose-only trial or a repeated evaluation costs nothing.
     """
 
-    def __init__(self, fit: MeshFit, phi0, s0, jac, jac_ids):
-        self.fit, self.phi0, self.s0, self.jac, self.jac_ids = fit, phi0, s0, jac, jac_ids
-        self._last: tuple[torch.Tensor, torch.Tensor] | None = None
+    def __init__(self, fit: MeshFit, phi0, s0, jac, rows: torch.Tensor | None = None, cache: dict | None = None):
+        self.fit, self.phi0, self.s0, self.jac = fit, phi0, s0, jac
+        self.rows = torch.arange(phi0.shape[0]) if rows is None else rows  # these faces' rows of the batch
+        if cache is None:
+            B = phi0.shape[0]
+            cache = {"theta": torch.full((B, fit.P), float("nan"), dtype=torch.float64),
+                     "x": torch.zeros(B, len(fit.ids), 3, dtype=torch.float64)}
+        self.cache = cache
 
     def view(self, idx: torch.Tensor) -> _Faces:
         jac = None if self.jac is None else self.jac[idx]
-        return _Faces(self.fit, self.phi0[idx], self.s0[idx], jac, None if self.jac_ids is None else self.jac_ids[idx])
+        return _Faces(self.fit, self.phi0[idx], self.s0[idx], jac, self.rows[idx], self.cache)
 
     def transforms(self, theta: torch.Tensor) -> torch.Tensor:
         """(b, V, 3, 3) float32 T = exp(phi) S at ``theta`` (b, P)."""
@@ -134,19 +141,24 @@ class _Faces:
         return torch.gather(self.all_points(theta), 1, self.fit.rows[ids][..., None].expand(*ids.shape, 3))
 
     def all_points(self, theta: torch.Tensor) -> torch.Tensor:
-        """(b, M, 3) float64, every vertex a landmark can sit on (``MeshFit.ids``); the last theta's is kept.
+        """(b, M, 3) float64, every vertex a landmark can sit on (``MeshFit.ids``), cached per face.
 
-        One product ``H (M, 3V) x T (3V, 3b)`` for all faces: reading H is what a residual
-        costs, so it is read once, in float32 (1e-7 relative is far below a pixel).
+        One product ``H (M, 3V) x T (3V, 3b)`` for the faces whose theta changed: reading H is
+        what a residual costs, so it is read once, in float32 (1e-7 relative is far below a pixel).
         """
-        if self._last is not None and self._last[0].shape == theta.shape and torch.equal(self._last[0], theta):
-            return self._last[1]
-        T = self.transforms(theta)
-        b, V = T.shape[:2]
-        cols = T.transpose(-1, -2).reshape(b, V * 3, 3).permute(1, 0, 2).reshape(V * 3, b * 3)
-        x = (self.fit.H_lo @ cols).reshape(-1, b, 3).transpose(0, 1).double()
-        self._last = (theta.clone(), x)
-        return x
+        c = self.cache
+        stale = ~(c["theta"][self.rows] == theta).all(1)
+        if bool(stale.any()):
+            todo = stale.nonzero()[:, 0]
+            sub = self if bool(stale.all()) else _Faces(self.fit, self.phi0[todo], self.s0[todo], None,
+                                                       self.rows[todo], c)
+            T = sub.transforms(theta[todo])
+            b, V = T.shape[:2]
+            cols = T.transpose(-1, -2).reshape(b, V * 3, 3).permute(1, 0, 2).reshape(V * 3, b * 3)
+            x = (self.fit.H_lo @ cols).reshape(-1, b, 3).transpose(0, 1).double()
+            c["x"][self.rows[todo]] = x
+            c["theta"][self.rows[todo]] = theta[todo]
+        return c["x"][self.rows]
 
     def jacobian(self, theta: torch.Tensor, ids: torch.Tensor) -> torch.Tensor:
         return self.jac
@@ -212,7 +224,10 @@ class MeshFit:
         unknown = set(settings) - set(MESH_FIT_DEFAULTS)
         if unknown:
             raise ValueError(f"unknown mesh fit settings {sorted(unknown)}; known: {sorted(MESH_FIT_DEFAULTS)}")
-        return cls(network.deformation, network.template, last.weight, **{**MESH_FIT_DEFAULTS, **settings})
+        settings = {**MESH_FIT_DEFAULTS, **settings}
+        # a small decoder (a test's) has fewer directions than the default asks for
+        settings["directions"] = min(int(settings["directions"]), last.weight.shape[1])
+        return cls(network.deformation, network.template, last.weight, **settings)
 
     def _shape_jacobian(self, phi0: torch.Tensor, s0: torch.Tensor, ids: torch.Tensor) -> torch.Tensor:
         """(b, m, 3, P) ``dx_k / dtheta`` at theta = 0 for the vertices ``ids`` (b, m).
@@ -267,7 +282,7 @@ class MeshFit:
         if not (torch.isfinite(y).all() and torch.isfinite(p0).all() and bool((p0[:, 0] > 0).all())):
             raise ValueError("mesh fit: target landmarks and pose must be finite, the pose scale positive")
         d0 = dr.detach().to("cpu", torch.float32)
-        faces = _Faces(self, d0[..., :3].contiguous(), sym_to_matrix(d0[..., 3:]).contiguous(), None, None)
+        faces = _Faces(self, d0[..., :3].contiguous(), sym_to_matrix(d0[..., 3:]).contiguous(), None)
         P = self.P
         theta = torch.zeros(B, 6 + P, dtype=torch.float64)
         theta[:, 0], theta[:, 1:6] = p0[:, 0].log(), p0[:, 1:]

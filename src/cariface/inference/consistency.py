@@ -11,18 +11,43 @@ pass through unchanged.
 from __future__ import annotations
 
 import weakref
+from typing import TYPE_CHECKING
 
 import torch
 
-from cariface.fit.mesh_fit import MESH_FIT_DEFAULTS, MeshFit
 from cariface.model.net_output import NetOutput
 
-__all__ = ["LANDMARK_CHOICES", "MESH_SOURCE_FIT", "MeshConsistency"]
+if TYPE_CHECKING:
+    from cariface.fit.mesh_fit import MeshFit
+
+__all__ = ["LANDMARK_CHOICES", "MESH_FIT_CHOICES", "MESH_SOURCE_FIT", "MeshConsistency", "fits_meshes",
+           "resolve_mesh_fit"]
 
 MESH_SOURCE_FIT = "fit"
 """``Prediction.mesh_source`` of a mesh fitted by this step."""
 LANDMARK_CHOICES = ("mesh", "network")
 """Which landmarks are written after the fit: the fitted mesh's projections, or the network's own."""
+MESH_FIT_CHOICES = ("fit", "network")
+"""``Predictor(mesh_fit=...)`` by name: the consistency step (the default), or the raw network mesh."""
+
+
+def fits_meshes(network) -> bool:
+    """Whether ``network`` has a DR decoder the step can move along (not V-PCA, L-PCA, DR-PCA)."""
+    return isinstance(getattr(getattr(network, "decoder", None), "last", None), torch.nn.Linear)
+
+
+def resolve_mesh_fit(value, network):
+    """``Predictor``'s ``mesh_fit`` argument -> None (the network's mesh) or a callable step.
+
+    "fit" is :class:`MeshConsistency` with its defaults where the network has a DR decoder
+    (:func:`fits_meshes`), else None; "network" and None are None; a callable is itself.
+    """
+    if value is None or callable(value):
+        return value
+    if value not in MESH_FIT_CHOICES:
+        raise ValueError(f"mesh_fit must be one of {MESH_FIT_CHOICES}, None or a callable "
+                         f"(network, crops, output) -> output, got {value!r}")
+    return MeshConsistency() if value == "fit" and fits_meshes(network) else None
 
 
 class MeshConsistency:
@@ -38,6 +63,10 @@ class MeshConsistency:
     mesh_source = MESH_SOURCE_FIT
 
     def __init__(self, landmarks: str = "mesh", batch: int = 8, **settings):
+        # the fit reaches the geometry (roma, torch's compiler): as much start-up as torch itself, so
+        # it is imported when a step is made (after a network is loaded), not with cariface.api
+        from cariface.fit.mesh_fit import MESH_FIT_DEFAULTS
+
         if landmarks not in LANDMARK_CHOICES:
             raise ValueError(f"mesh consistency landmarks must be one of {LANDMARK_CHOICES}, got {landmarks!r}")
         unknown = set(settings) - set(MESH_FIT_DEFAULTS)
@@ -51,6 +80,8 @@ class MeshConsistency:
 
     def fit_for(self, network) -> MeshFit:
         """The (cached) :class:`MeshFit` of ``network``."""
+        from cariface.fit.mesh_fit import MeshFit  # see __init__
+
         fit = self._fits.get(network)
         if fit is None:
             fit = MeshFit.from_network(network, **self.settings)
@@ -60,7 +91,7 @@ class MeshConsistency:
     @torch.no_grad()
     def __call__(self, network, crops: torch.Tensor, out: NetOutput) -> NetOutput:
         """Fit every row of ``out`` (its mesh included) to its landmarks; rows without a DR pass through."""
-        if out.dr is None or out.pose is None or getattr(getattr(network, "decoder", None), "last", None) is None:
+        if out.dr is None or out.pose is None or not fits_meshes(network):
             return out
         fit = self.fit_for(network)
         parts = [fit(out.dr[i:i + self.batch], out.pose[i:i + self.batch], out.landmarks[i:i + self.batch])

@@ -28,13 +28,13 @@ class Passes(NamedTuple):
 
     crops: N (4,) each picture's last crop. output: the NetOutput of each picture's last pass (N rows),
     mesh included. used: N ints, the passes each picture had. inputs: (N, 3, S, S) what each picture's
-    last pass saw (on the network's device).
+    last pass saw (on the network's device), for the mesh consistency step; None without one.
     """
 
     crops: list[np.ndarray]
     output: NetOutput
     used: list[int]
-    inputs: torch.Tensor
+    inputs: torch.Tensor | None
 
 
 def run_passes(network, images: Sequence[np.ndarray], crops: Sequence[np.ndarray], passes: Sequence[int],
@@ -67,7 +67,7 @@ def run_passes(network, images: Sequence[np.ndarray], crops: Sequence[np.ndarray
     crops, out, used = refine(images, crops, first, passes, run, image_size, crop_scale, border, context, tol,
                               inputs=inputs)
     out = network.infer(out, chunk=chunk)  # the mesh of each picture's last pass, where it was left out
+    if mesh_fit is None:
+        return Passes(crops, out, used, None)
     x = torch.stack(inputs).to(device)
-    if mesh_fit is not None:
-        out = mesh_fit(network, x, out)
-    return Passes(crops, out, used, x)
+    return Passes(crops, mesh_fit(network, x, out), used, x)

@@ -26,7 +26,9 @@ from pathlib import Path
 import torch
 
 from cariface.geometry.template import Template, template_from_tensors
+from cariface.model.baselines.dan import DANNet
 from cariface.model.baselines.networks import FixedDRPCANet, LandmarkPCANet, VertexPCANet
+from cariface.model.baselines.vcnn import VCNNNet
 from cariface.model.hparams import network_settings
 from cariface.model.network import CariFaceNet
 from cariface.utils.safe_load import safe_torch_load
@@ -38,7 +40,7 @@ NETWORK_KEY = "cariface_network"
 DEFAULT_MODULE = "cariface.model.module.CariFaceModule"
 NET_PREFIX = "net."
 
-NETWORK_CLASSES = (CariFaceNet, FixedDRPCANet, VertexPCANet, LandmarkPCANet)
+NETWORK_CLASSES = (CariFaceNet, FixedDRPCANet, VertexPCANet, LandmarkPCANet, DANNet, VCNNNet)
 """The networks a checkpoint's :data:`NETWORK_KEY` may name (the allow-list :func:`load_network` builds from)."""
 
 LEGACY_MODULES = {

@@ -15,12 +15,14 @@ import torch
 
 from cariface.model.baselines.ert import ERTModule
 from cariface.model.baselines.modules import FixedDRPCAModule, LandmarkPCAModule, VertexPCAModule
+from cariface.model.baselines.regressor_modules import DANModule, VCNNModule
 from cariface.model.checkpoint import (LEGACY_MODULES, TEMPLATE_KEY, checked_hparams, checkpoint_template,
                                        load_checkpoint, module_name, upgrade_state_dict)
 from cariface.model.module import CariFaceModule
 from cariface.utils.targets import check_no_targets
 
-MODULE_CLASSES = (CariFaceModule, FixedDRPCAModule, VertexPCAModule, LandmarkPCAModule, ERTModule)
+MODULE_CLASSES = (CariFaceModule, FixedDRPCAModule, VertexPCAModule, LandmarkPCAModule, ERTModule, DANModule,
+                  VCNNModule)
 """The LightningModules a config's ``model._target_`` or a checkpoint may name (the paper's network and
 the Table 2 rows, docs/training.md)."""
 

@@ -37,10 +37,6 @@ class NetOutput(NamedTuple):
     def has_mesh(self) -> bool:
         return self.vertices is not None
 
-    def select(self, rows) -> NetOutput:
-        """The output of the faces ``rows`` (an index, slice or bool mask of the batch)."""
-        return NetOutput(*(None if v is None else v[rows] for v in self))
-
 
 def concat_outputs(parts: list[NetOutput]) -> NetOutput:
     """Outputs of consecutive batches -> one (fields None in every part stay None)."""

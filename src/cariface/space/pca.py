@@ -417,7 +417,7 @@ def drpca_representation(pca: DRPCA, dm: DeformationModel, vertices, n_component
 
     This measures the basis (how well 210 components can hold a known mesh: it
     sees the ground truth), not a detector; the paper's DR-PCA *detector* row of
-    Table 2 is ``cariface.eval.representations.FixedDRPCAModule``
+    Table 2 is ``cariface.model.baselines.modules.FixedDRPCAModule``
     (``+experiment=table2_drpca``).
 
     Args:
