@@ -20,8 +20,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from cariface.eval.mesh3d import MeshScore, mesh_figures, read_references, score_mesh
+from cariface.inference.consistency import resolve_mesh_fit
 
 log = logging.getLogger(__name__)
 
@@ -182,28 +184,31 @@ def can_give_meshes(model) -> bool:
     return callable(getattr(model, "eval_landmarks", None))
 
 
-def predict_meshes(model, images, batch_size: int = 16) -> tuple[np.ndarray, np.ndarray]:
-    """The model's label-free meshes of prepared crops.
+def predict_meshes(model, images, batch_size: int = 16, mesh_fit="fit") -> tuple[np.ndarray, np.ndarray]:
+    """The model's label-free meshes of prepared crops, as ``predict`` writes them.
 
     Args:
         model: a mesh network or the training module around one, in eval mode; its label-free
             inference call (the path of validation and Predictor) gives the meshes.
         images: (N, 3, S, S) normalised crops (torch).
         batch_size: crops per forward pass.
+        mesh_fit: the Predictor's mesh consistency step ("fit", the default, or "network" / None
+            for the raw network mesh; :func:`cariface.inference.consistency.resolve_mesh_fit`).
     Returns:
         ((N, V, 3) float64 vertices, template units, canonical frame (pose removed);
-        (N, 68) int64 landmark vertex ids, the contour from the model's label-free rule).
+        (N, 68) int64 landmark vertex ids, the contour from the model's label-free rule or the fit's).
     """
-    import torch
-
     net = _network(model)
     device = next(model.parameters()).device
+    step = resolve_mesh_fit(mesh_fit, net) if net is not None else None
     verts, ids = [], []
     with torch.no_grad():
         for i in range(0, len(images), batch_size):
             x = images[i:i + batch_size].to(device)
             if net is not None:
                 out = net.infer(x, mesh=True)
+                if step is not None:
+                    out = step(net, x, out)
                 v, lid = out.vertices, out.landmark_ids
             else:  # a module with the older call
                 out, _ = model.eval_landmarks(x)

@@ -50,9 +50,10 @@ from cariface.utils.levenberg_marquardt import marquardt_steps
 
 __all__ = ["MESH_FIT_DEFAULTS", "MeshFit", "MeshFitResult", "decoder_directions"]
 
-MESH_FIT_DEFAULTS = {"directions": 40, "regulariser": 0.1, "iterations": 5, "silhouette": True,
+MESH_FIT_DEFAULTS = {"directions": 40, "regulariser": 1000.0, "iterations": 5, "silhouette": True,
                      "jacobian": "template"}
-"""Settings of the step: shape directions P, ``lambda``, LM iterations, contour re-assignment, and
+"""Settings of the step: shape directions P, ``lambda`` (chosen on a synthetic validation split,
+``benchmarks/mesh_fit_synthetic.py``; docs/predict.md), LM iterations, contour re-assignment, and
 where the chord Jacobian is taken: "template" (at the identity DR, once per network) or "start"
 (at each face's own DR, one product per face)."""
 JACOBIANS = ("template", "start")
@@ -180,7 +181,8 @@ class MeshFit:
     """
 
     def __init__(self, deformation, template, decoder_weight: torch.Tensor, directions: int = 40,
-                 regulariser: float = 0.1, iterations: int = 5, silhouette: bool = True, jacobian: str = "template"):
+                 regulariser: float = 1000.0, iterations: int = 5, silhouette: bool = True,
+                 jacobian: str = "template"):
         if not float(regulariser) >= 0 or int(iterations) < 1:
             raise ValueError(f"mesh fit needs regulariser >= 0 and iterations >= 1, got {regulariser}, {iterations}")
         if jacobian not in JACOBIANS:

@@ -42,6 +42,9 @@ class LandmarkGraph(nn.Module):
 
     def __init__(self, model: CariFaceNet, dtype: torch.dtype = torch.float64):
         super().__init__()
+        if not isinstance(model, CariFaceNet):  # the 2D landmark regressor rows of Table 2 (DAN, VCNN)
+            raise ValueError(f"{type(model).__name__} is not a mesh network: the ONNX landmark graph exports "
+                             "CariFaceNet checkpoints only")
         self.encoder, self.decoder, self.pose_head = model.encoder, model.decoder, model.pose_head
         # the head is registered here (its weights are the graph's) and run through the network's encode
         self.head, self.encode, self.with_head = model.landmark_head, model.encode, model.with_head

@@ -9,6 +9,9 @@
 ``ert``            ``ERTModule``: dlib's ERT trained, cached and tested inside the training pipeline
 ``ert_predictor``  ``ERTBaseline``, the dlib shape predictor itself
 ``linear_basis``   ``LinearBasis`` (a fixed PCA map) and ``pca_basis``, shared by the rows
+``point_regressor`` ``PointRegressorNet``: the 2D landmark regressors' base (crop -> 68 points, no mesh)
+``dan``, ``vcnn``  ``DANNet`` (DAN, Kowalski et al. 2017) and ``VCNNNet`` (the vanilla CNN of Wu et al.
+                   2017), plain networks; ``regressor_modules`` their ``DANModule`` and ``VCNNModule``
 
 Nothing is imported here, so ``import cariface.model.baselines.networks`` stays free of Lightning.
 

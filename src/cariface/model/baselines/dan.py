@@ -119,12 +119,14 @@ class DANStage(nn.Module):
         for k in range(4):
             c_out = width * 2 ** k
             for _ in range(2):
-                layers += [nn.Conv2d(c_in, c_out, 3, padding=1, bias=False), nn.BatchNorm2d(c_out), nn.ReLU(inplace=True)]
+                layers += [nn.Conv2d(c_in, c_out, 3, padding=1, bias=False), nn.BatchNorm2d(c_out),
+                           nn.ReLU(inplace=True)]
                 c_in = c_out
             layers.append(nn.MaxPool2d(2))
         self.features = nn.Sequential(*layers)
+        # no batch norm on the FC layer (the paper has one): a training batch of one face must still run
         self.fc = nn.Sequential(nn.Flatten(), nn.Dropout(dropout), nn.Linear(c_in * (size // 16) ** 2, _FC),
-                                nn.BatchNorm1d(_FC), nn.ReLU(inplace=True))
+                                nn.ReLU(inplace=True))
         self.out = nn.Linear(_FC, 2 * NUM_LANDMARKS)
         with torch.no_grad():  # the first correction is small: the stage starts from its input estimate
             self.out.weight.mul_(0.01)

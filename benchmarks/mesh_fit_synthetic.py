@@ -1,0 +1,87 @@
+"""The mesh consistency step on a synthetic validation or test split, where the true meshes are known.
+
+    python benchmarks/mesh_fit_synthetic.py RUN_DIR [CKPT] [--regularisers 0.1 100 1000] [--split val|test]
+
+RUN_DIR is a ``cariface.train`` run folder (its ``.hydra/config.yaml`` names the data; CKPT
+defaults to its best or last checkpoint). For the network's own mesh and for the step at
+each ``lambda``, prints the landmark NME (inter-ocular, percent) of the written landmarks
+and of the mesh's projected ones against the labels, and the vertex RMSE against the
+true mesh after a similarity (template units). This is how the step's regulariser is
+chosen without looking at real caricatures: the labels here only score.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+from hydra.utils import instantiate
+from omegaconf import OmegaConf
+
+from cariface.eval.metrics import landmark_errors
+from cariface.geometry.camera import project
+from cariface.inference.consistency import MeshConsistency
+from cariface.model.checkpoint import load_network
+
+
+def _similarity_rmse(a: np.ndarray, b: np.ndarray) -> float:
+    am, bm = a - a.mean(0), b - b.mean(0)
+    u, s, vt = np.linalg.svd(am.T @ bm)
+    d = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
+    c = (s * np.diag(d)).sum() / (am ** 2).sum()
+    return float(np.sqrt(((c * am @ (u @ d @ vt) - bm) ** 2).sum(1).mean()))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run", type=Path)
+    ap.add_argument("ckpt", type=Path, nargs="?", default=None)
+    ap.add_argument("--regularisers", type=float, nargs="*", default=[0.1, 100.0, 1000.0])
+    ap.add_argument("--limit", type=int, default=None, help="at most this many images")
+    ap.add_argument("--split", choices=("val", "test"), default="val",
+                    help="val (where a setting is chosen) or test (where it is reported)")
+    args = ap.parse_args(argv)
+    ckpt = args.ckpt
+    if ckpt is None:
+        found = sorted((args.run / "checkpoints").glob("best*.ckpt")) or [args.run / "checkpoints" / "last.ckpt"]
+        ckpt = found[0]
+    net = load_network(ckpt).eval()
+    dm = instantiate(OmegaConf.load(args.run / ".hydra" / "config.yaml").data)
+    if callable(getattr(dm, "use_template", None)):
+        dm.use_template(net.template)
+    dm.prepare_data()
+    dm.setup("fit" if args.split == "val" else "test")
+    loader = dm.val_dataloader() if args.split == "val" else dm.test_dataloader()
+    steps = {"network": None, **{f"fit, lambda {r:g}": MeshConsistency(regulariser=r) for r in args.regularisers}}
+    rows = {k: {"written": [], "projected": [], "rmse": []} for k in steps}
+    gts, seen = [], 0
+    with torch.no_grad():
+        for batch in loader:
+            if "image" not in batch or (args.limit is not None and seen >= args.limit):
+                continue
+            x, gt, gv = batch["image"], batch["landmarks"].double().numpy(), batch["vertices"].double().numpy()
+            seen += len(x)
+            gts.append(gt)
+            out0 = net.infer(x)
+            for key, step in steps.items():
+                out = out0 if step is None else step(net, x, out0)
+                proj = project(torch.gather(out.vertices, 1, out.landmark_ids[..., None].expand(-1, -1, 3)), out.pose)
+                rows[key]["written"].append(out.landmarks.double().numpy())
+                rows[key]["projected"].append(proj.double().numpy())
+                rows[key]["rmse"] += [_similarity_rmse(v, g) for v, g in zip(out.vertices.double().numpy(), gv)]
+    gt = np.concatenate(gts)
+    print(f"{ckpt}: {len(gt)} {args.split} images scored, 0 skipped")
+    print("| mesh | written NME iod | projected NME iod | vertex RMSE after a similarity |")
+    print("| --- | ---: | ---: | ---: |")
+    for key, r in rows.items():
+        w = landmark_errors(np.concatenate(r["written"]), gt)["nme_iod"].mean() * 100
+        p = landmark_errors(np.concatenate(r["projected"]), gt)["nme_iod"].mean() * 100
+        print(f"| {key} | {w:.2f} | {p:.2f} | {np.mean(r['rmse']):.4f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
