@@ -59,14 +59,14 @@ def main(argv: list[str] | None = None) -> int:
                 for k, v in (kv.split("=", 1) for kv in args.fit)}
     step = MeshConsistency(**settings)
     if args.ckpt is not None:
-        off = Predictor.from_checkpoint(args.ckpt, refine_passes=0)
+        off = Predictor.from_checkpoint(args.ckpt, refine_passes=0, mesh_fit=None)
         what = str(args.ckpt)
     else:
         from cariface.assets import load_template
         from cariface.model.network import CariFaceNet
 
         net = CariFaceNet(load_template("bfm"), image_size=128, encoder={"arch": "efficientnet_lite0", "weights": None})
-        off = Predictor(net, refine_passes=0)
+        off = Predictor(net, refine_passes=0, mesh_fit=None)
         what = "untrained network, 128 px"
     on = Predictor(off.model, spec=off.spec, refine_passes=0, mesh_fit=step)
     images, boxes, source = _pictures(args.batch, np.random.default_rng(0))

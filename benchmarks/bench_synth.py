@@ -36,7 +36,8 @@ def stage_breakdown(size: int, n: int = 64) -> dict:
     from cariface.synth import dataset as ds
     from cariface.synth import world as w
     from cariface.synth.labels import landmark_labels
-    from cariface.synth.looks import background, finish, head_extras, paint_map, sample_look, sample_shading
+    from cariface.synth.head_extras import head_extras
+    from cariface.synth.looks import background, finish, paint_map, sample_look, sample_shading
     from cariface.geometry.camera import project_points
     from cariface.synth.render import get_renderer
 

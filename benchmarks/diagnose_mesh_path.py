@@ -101,18 +101,18 @@ def main(run: str, ckpt: str | None = None) -> None:
             pv, pp = out["vertices"], out["pose"]
             B = gt.shape[0]
             # A: the mesh path as scored (label-free contour rule)
-            rows["A"].append(label_free(pv, pp).numpy())
+            rows["A"].append(label_free(pv, pp))
             # B: the true mesh under the predicted pose
-            rows["B"].append(label_free(gv, pp).numpy())
+            rows["B"].append(label_free(gv, pp))
             # the true pose: fitted to the true mesh's inner landmark vertices and the labels
             with torch.enable_grad():
                 tp = fit_pose(gv[:, ids_fixed[inner]], gt[:, inner], pp)
                 bp = fit_pose(pv[:, ids_fixed[inner]], gt[:, inner], pp)
             # C: predicted mesh, true pose; D: predicted mesh, its own best pose (shape alone)
-            rows["C"].append(label_free(pv, tp).numpy())
-            rows["D"].append(label_free(pv, bp).numpy())
+            rows["C"].append(label_free(pv, tp))
+            rows["D"].append(label_free(pv, bp))
             # E: true mesh, true pose (the floor: pose fit + label-free contour rule)
-            rows["E"].append(label_free(gv, tp).numpy())
+            rows["E"].append(label_free(gv, tp))
             g = gt.numpy()
             iods.append(np.linalg.norm(g[:, 36] - g[:, 45], axis=-1))
             for i in range(B):

@@ -77,9 +77,12 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"no reference meshes in {folder / 'alive'}")
     scorer = MeshScorer(where)
     records, _ = read_caricature_data(folder, "all", on_bad_sample="skip")
-    records = sorted((r for r in records if scorer.has(r.name)), key=lambda r: int(r.name) if r.name.isdigit() else 0)
+    def stem(r) -> str:
+        return Path(r.name).stem
+
+    records = sorted((r for r in records if scorer.has(r.name)), key=lambda r: (len(stem(r)), stem(r)))
     if args.names:
-        records = [r for r in records if r.name in set(args.names)]
+        records = [r for r in records if stem(r) in set(args.names)]
     records = records[:6]
     raw = Predictor.from_checkpoint(args.ckpt, crop_scale=1.2, mesh_fit=None)
     fitted = Predictor.from_checkpoint(args.ckpt, crop_scale=1.2, mesh_fit=MeshConsistency())
@@ -109,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
                 ((ours, pred.faces, (0.55, 0.75, 1.0), "front"), (ref.vertices, ref.faces, (1.0, 0.8, 0.6), "front"),
                  (ours, pred.faces, (0.55, 0.75, 1.0), "side"), (ref.vertices, ref.faces, (1.0, 0.8, 0.6), "side"))):
             _shade(axes[i, j], verts, faces, view, colour)
-        axes[i, 0].set_title(f"{name}: ours", fontsize=8)
+        axes[i, 0].set_title(f"{Path(name).stem}: ours", fontsize=8)
         axes[i, 1].set_title("Alive", fontsize=8)
     fig.tight_layout()
     fig.savefig(args.out / "mesh_vs_alive.png", dpi=90)

@@ -263,3 +263,18 @@ def test_the_smoke_command_runs_as_shown(tmp_path, face_model):
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     metrics = list((tmp_path / "out" / "smoke" / "runs").glob("*/metrics.json"))
     assert len(metrics) == 1, f"expected one run folder with metrics.json, got {metrics}"
+
+
+_DATE = re.compile(r"\b20\d\d-[01]\d-[0-3]\d\b")
+
+
+def test_no_dates_in_code_or_configs(tmp_path):
+    """Measured figures and their dates live in docs/; a dated line in src/ or conf/ is a lab note."""
+    found = [f"{p.relative_to(REPO)}:{i}" for p in sorted((REPO / "src" / "cariface").rglob("*"))
+             if p.suffix in (".py", ".yaml") for i, line in enumerate(p.read_text().splitlines(), 1)
+             if _DATE.search(line)]
+    assert found == []
+    # the check sees a date where one is
+    planted = tmp_path / "x.py"
+    planted.write_text("# measured 2026-12-25\n")
+    assert _DATE.search(planted.read_text())

@@ -10,14 +10,16 @@ import torch
 
 from cariface.data.crop import make_crop, square_from_box, square_from_landmarks
 
-from .conftest import face_picture
+from .conftest import face_picture, tiny_checkpoint
 
 
 @pytest.fixture(scope="module")
 def predictor(tiny_ckpt):
+    """The network's own mesh and landmarks: these tests check crops, passes and files; the mesh
+    consistency step (the default) has its own tests below."""
     from cariface import Predictor
 
-    return Predictor.from_checkpoint(tiny_ckpt)
+    return Predictor.from_checkpoint(tiny_ckpt, mesh_fit="network")
 
 
 def test_posed_in_image_follows_camera_and_crop():
@@ -127,7 +129,7 @@ def test_head_model_decodes_only_each_images_last_pass(tmp_path):
     ckpt = tiny_checkpoint(tmp_path / "head.ckpt", image_size=IMAGE_SIZE, steps=1, eval_flip=True,
                            landmark_head={"enabled": True, "points": "all", "width": 8})
     # no context mask, so a pass's input is the plain crop of its square (Prediction.crop for the last pass)
-    rec = Predictor.from_checkpoint(ckpt, refine_passes=3, refine_context=None, refine_tol=0.05)
+    rec = Predictor.from_checkpoint(ckpt, refine_passes=3, refine_context=None, refine_tol=0.05, mesh_fit="network")
     assert rec.model.landmarks_need_no_mesh
     images = [face_picture(100, 140, seed=s) for s in range(3)]
     preds = rec.predict_batch(images, boxes=[(30, 20, 100, 90)] * 3)
@@ -354,7 +356,7 @@ def test_mesh_fit_hook_sees_each_pictures_last_pass_and_what_it_returns_is_writt
         return out._replace(vertices=out.vertices + 1.0)
 
     shift.mesh_source = "shifted"
-    plain = Predictor.from_checkpoint(tiny_ckpt, refine_passes=1)
+    plain = Predictor.from_checkpoint(tiny_ckpt, refine_passes=1, mesh_fit=None)
     hooked = Predictor.from_checkpoint(tiny_ckpt, refine_passes=1, mesh_fit=shift)
     images = [face_picture(seed=s) for s in range(3)]
     boxes = [(20, 10, 100, 80), (25, 15, 95, 75), None]
@@ -374,3 +376,32 @@ def test_mesh_fit_hook_sees_each_pictures_last_pass_and_what_it_returns_is_writt
         assert json.loads(files[".json"].read_text())["mesh_source"] == want
     with pytest.raises(ValueError, match="mesh_fit"):
         Predictor.from_checkpoint(tiny_ckpt, mesh_fit=3)
+
+
+@pytest.fixture(scope="module")
+def head_ckpt(tmp_path_factory):
+    """A tiny checkpoint whose written points are not its mesh's: the 2D head gives the inner ones, with the flip."""
+    return tiny_checkpoint(tmp_path_factory.mktemp("head") / "head.ckpt", image_size=32, steps=6,
+                           landmark_head={"enabled": True, "points": "inner", "width": 8}, eval_flip=True)
+
+
+def test_by_default_the_written_landmarks_are_the_written_meshs_projections(head_ckpt, tmp_path):
+    """The mesh consistency step: NAME.txt is the projection of NAME.obj's landmark vertices; without it
+    (mesh_fit="network") the head's points and the mesh disagree."""
+    from cariface import Predictor
+    from cariface.data.formats import read_landmarks
+
+    images = [face_picture(seed=s) for s in range(3)]
+    boxes = [(20, 10, 100, 80), (25, 15, 95, 75), (10, 5, 110, 85)]
+    fitted = Predictor.from_checkpoint(head_ckpt).predict_batch(images, boxes)
+    raw = Predictor.from_checkpoint(head_ckpt, mesh_fit="network").predict_batch(images, boxes)
+    for f, r, img in zip(fitted, raw, images):
+        assert (f.mesh_source, r.mesh_source) == ("fit", "network")
+        apart = lambda p: np.linalg.norm(p.landmarks - p.vertices_image[p.landmark_ids, :2], axis=1).mean()  # noqa: E731
+        assert apart(f) < 1e-3
+        assert apart(r) > 0.05
+        files = f.save(tmp_path, "face", img)
+        np.testing.assert_allclose(read_landmarks(files[".txt"]), f.vertices_image[f.landmark_ids, :2], atol=1e-3)
+        assert json.loads(files[".json"].read_text())["mesh_source"] == "fit"
+    with pytest.raises(ValueError, match="mesh_fit"):
+        Predictor.from_checkpoint(head_ckpt, mesh_fit="nearest")

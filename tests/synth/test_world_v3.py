@@ -50,7 +50,8 @@ def test_open_mouth_only_adds_to_the_expression_and_off_draws_nothing(toy_model)
 
 def test_ears_and_wide_hair_paint_outside_the_face(toy_model):
     from cariface.geometry import camera
-    from cariface.synth.looks import head_extras, sample_look
+    from cariface.synth.head_extras import head_extras
+    from cariface.synth.looks import sample_look
 
     import torch
 
@@ -87,7 +88,8 @@ def _posed(toy_model, size=96):
 
 
 def _extras(toy_model, body, seed=1, size=96):
-    from cariface.synth.looks import head_extras, sample_look
+    from cariface.synth.head_extras import head_extras
+    from cariface.synth.looks import sample_look
 
     verts, pose, R = _posed(toy_model, size)
     look = dataclasses.replace(sample_look(np.random.default_rng(0), "painted"), has_hair=False)
@@ -98,7 +100,7 @@ def _extras(toy_model, body, seed=1, size=96):
 
 
 def test_body_knobs_off_reproduce_synth3_and_short_necks_raise_the_shoulders(toy_model):
-    from cariface.synth.looks import BODY_PLAIN
+    from cariface.synth.head_extras import BODY_PLAIN
 
     # seed 1 draws the shoulders (p 0.85); the default knobs and no knobs are the same picture and stream
     base, nxt = _extras(toy_model, None)
@@ -122,7 +124,7 @@ def test_body_knobs_off_reproduce_synth3_and_short_necks_raise_the_shoulders(toy
 
 def test_body_settings_are_validated_and_leave_old_cache_keys(toy_model):
     from cariface.synth.dataset import dataset_key
-    from cariface.synth.looks import BODY_PLAIN
+    from cariface.synth.head_extras import BODY_PLAIN
     from cariface.synth.world import merge_settings
 
     plain = dataset_key({"num_samples": 8}, toy_model)
@@ -137,7 +139,8 @@ def test_body_settings_are_validated_and_leave_old_cache_keys(toy_model):
 
 
 def _head_extras(toy_model, head, has_hair, seed=1, size=96):
-    from cariface.synth.looks import head_extras, sample_look
+    from cariface.synth.head_extras import head_extras
+    from cariface.synth.looks import sample_look
 
     verts, pose, R = _posed(toy_model, size)
     look = dataclasses.replace(sample_look(np.random.default_rng(0), "painted"), has_hair=has_hair)
@@ -149,7 +152,7 @@ def _head_extras(toy_model, head, has_hair, seed=1, size=96):
 
 def test_forehead_off_reproduces_synth3_and_on_paints_skin_above_the_mesh(toy_model):
     from cariface.geometry.camera import project_points
-    from cariface.synth.looks import FOREHEAD_OFF
+    from cariface.synth.head_extras import FOREHEAD_OFF
 
     base, nxt, _ = _head_extras(toy_model, SYNTH2_HEAD, has_hair=False)
     same, nxt2, _ = _head_extras(toy_model, {**SYNTH2_HEAD, **FOREHEAD_OFF}, has_hair=False)

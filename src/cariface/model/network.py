@@ -26,12 +26,12 @@ from cariface.geometry.camera import initial_pose, project
 from cariface.geometry.deformation import DeformationModel
 from cariface.geometry.landmarks import CONTOUR, IBUG68_FLIP, NUM_CONTOUR, NUM_LANDMARKS
 from cariface.geometry.template import Template
-from cariface.model.chunks import faces_per_pass
+from cariface.model.chunks import faces_per_pass, infer_in_chunks
 from cariface.model.decoder import ShapeDecoder
 from cariface.model.encoder import Encoder
 from cariface.model.hparams import check_eval_contour, check_head, plain
 from cariface.model.landmark_head import LandmarkHead
-from cariface.model.net_output import NetOutput, concat_outputs
+from cariface.model.net_output import NetOutput
 from cariface.model.pose import PoseHead
 from cariface.model.silhouette import VisibilityRule, gather_landmarks, update_landmark_ids
 
@@ -161,12 +161,7 @@ class CariFaceNet(nn.Module):
         """
         if isinstance(crops, NetOutput):
             return self._mesh_later(crops, chunk)
-        if crops.dim() != 4 or crops.shape[1] != 3:
-            raise ValueError(f"infer expects crops (B, 3, S, S), got {tuple(crops.shape)}")
-        n = faces_per_pass(chunk, crops.device)
-        if n is None or crops.shape[0] <= n:
-            return self._one_pass(crops, mesh)
-        return concat_outputs([self._one_pass(part, mesh) for part in crops.split(n)])
+        return infer_in_chunks(self._one_pass, crops, mesh, chunk)
 
     def _one_pass(self, image: torch.Tensor, mesh: bool) -> NetOutput:
         """:meth:`infer` of crops in one forward pass (the crop and its mirror in one batch with the flip)."""

@@ -36,7 +36,7 @@ from cariface.geometry.template import write_template_folder
 from cariface.utils.cache import ContentHash
 from cariface.utils.files import atomic_write_bytes, file_lock
 
-from .looks import FOREHEAD_OFF
+from .head_extras import FOREHEAD_OFF
 from .shapes import LATE_EXAGGERATION
 from .world import (GENERATOR_VERSION, LATE_DEFAULTS, RUNTIME_KEYS, SynthWorld, assignment, default_cache_root,
                     merge_settings, resolve_face_model)

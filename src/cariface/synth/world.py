@@ -31,8 +31,8 @@ from cariface.utils.files import cache_root
 from .accessories import ACCESSORIES_OFF, draw_accessories
 from .fringe import FRINGE_OFF, FRINGE_STREAM, draw_fringe
 from .labels import extend_candidates, landmark_labels
-from .looks import (BODY_PLAIN, HEAD_DEFAULT, LOOKS, PaintLayout, background, finish, head_extras, paint_map,
-                    sample_look, sample_shading)
+from .head_extras import BODY_PLAIN, HEAD_DEFAULT, head_extras
+from .looks import LOOKS, PaintLayout, background, finish, paint_map, sample_look, sample_shading
 from .render import RenderMesh, get_renderer
 from .shapes import DOMAINS, ShapeSampler, exaggeration_from_dict
 from .teeth import TEETH_OFF, MouthPatchMesh, paint_teeth

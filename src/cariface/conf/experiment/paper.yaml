@@ -1,6 +1,8 @@
 # @package _global_
 # The full method of the paper: ResNet-34 at 224, PCA-initialised decoder, silhouette
-# update, Adam lr 1e-4, batch 32, 2K steps, lambda_lan 1e-5 (model.lambda_lan) -> 1e-3 at step 1K.
+# update, Adam lr 1e-4, batch 32, 2K steps, lambda_lan 100x larger from step 1K. The lambdas are the
+# paper's schedule (1e-5 -> 1e-3) rebalanced 30x for our units: with the literal values the pose
+# barely learns (docs/training.md, "Why the paper's path trailed the 2D rows").
 # As in the paper: the PCA is built from Eq. 5-fitted DRs (cached) and the model
 # tested is the last one (a fixed 2K steps), not one chosen on validation.
 # python -m cariface.train +experiment=paper
@@ -22,6 +24,7 @@ model:
   pca:
     source: fitted
   silhouette_update: true
+  lambda_lan: 3.0e-4
   optimizer:
     lr: 1.0e-4
 trainer:
@@ -29,5 +32,5 @@ trainer:
   precision: 32-true
 callbacks:
   lambda_schedule:
-    lambda_lan_end: 1.0e-3
+    lambda_lan_end: 3.0e-2
     switch_step: 1000

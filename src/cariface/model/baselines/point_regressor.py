@@ -31,9 +31,9 @@ from torch import nn
 from cariface.eval.baselines import frontal_landmarks
 from cariface.geometry.landmarks import IBUG68_FLIP, NUM_LANDMARKS
 from cariface.geometry.template import Template
-from cariface.model.chunks import faces_per_pass
+from cariface.model.chunks import infer_in_chunks
 from cariface.model.hparams import check_head, plain
-from cariface.model.net_output import NetOutput, concat_outputs
+from cariface.model.net_output import NetOutput
 
 log = logging.getLogger(__name__)
 
@@ -172,12 +172,7 @@ class PointRegressorNet(nn.Module):
         """
         if isinstance(crops, NetOutput):
             return crops if crops.has_mesh else crops._replace(**self._points_as_mesh(crops.landmarks))
-        if crops.dim() != 4 or crops.shape[1] != 3:
-            raise ValueError(f"infer expects crops (B, 3, S, S), got {tuple(crops.shape)}")
-        n = faces_per_pass(chunk, crops.device)
-        if n is None or crops.shape[0] <= n:
-            return self._one_pass(crops, mesh)
-        return concat_outputs([self._one_pass(part, mesh) for part in crops.split(n)])
+        return infer_in_chunks(self._one_pass, crops, mesh, chunk)
 
     def _one_pass(self, image: torch.Tensor, mesh: bool) -> NetOutput:
         B, W = image.shape[0], image.shape[-1]
