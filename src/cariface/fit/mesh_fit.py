@@ -26,7 +26,8 @@ product per face, ``(3 * 68, 3V) x (3V, 3P)``, and is kept for every iteration (
 Gauss-Newton: the moves are small and regularised); each Levenberg-Marquardt iteration
 re-evaluates the exact residuals, the pose Jacobian and the 17 contour landmarks
 (the paper's silhouette update: each goes to the candidate vertex projecting closest
-to its target; a re-assigned one keeps the Jacobian row of its first vertex). A first
+to its target; with the template Jacobian a re-assigned one takes its new vertex's row, with
+the per-face one it keeps its first vertex's). A first
 iteration fits the pose to the 51 inner landmarks alone, so the contour is assigned
 under a sensible pose. The mesh written is one full solve of the fitted DR, and the
 landmarks written are its projections: the two files agree by construction.
@@ -314,6 +315,8 @@ class MeshFit:
             if self.cand is not None and it > 0:
                 idx = state["active"].nonzero()[:, 0]
                 ids[idx] = self._contour_ids(faces.view(idx), theta[idx], y[idx])
+                if self._J0 is not None:  # the template Jacobian has every candidate's row
+                    faces.jac = self._J0[self.rows[ids]]
             self._lm_iteration(faces, theta, ids, y, norm, reg, full, state)
         T = faces.transforms(theta[:, 6:])
         vertices = self.dm.solve(T)
