@@ -87,15 +87,8 @@ def test_sigterm_in_process_raises_exit_143_and_saves_last_ckpt(tmp_path, caplog
     term = ["+callbacks.term._target_=tests.train.helpers.SigtermAtStep", "+callbacks.term.step=3"]
     cfg = _cfg(tmp_path, [*BASE, "logger=none", "trainer.max_steps=50", "callbacks.last_checkpoint.every_n_train_steps=100",
                           *term])
-    # the package logger's own handler: an earlier in-process Hydra app may have set the logging up
-    # so that the package's records no longer reach the root logger caplog listens on
-    log = logging.getLogger("cariface")
-    log.addHandler(caplog.handler)
-    try:
-        with caplog.at_level(logging.INFO, logger="cariface"), pytest.raises(SystemExit) as exit_info:
-            train(cfg)
-    finally:
-        log.removeHandler(caplog.handler)
+    with caplog.at_level(logging.INFO, logger="cariface"), pytest.raises(SystemExit) as exit_info:
+        train(cfg)
     assert exit_info.value.code == 143
     assert "interrupted by SIGTERM" in caplog.text and "task train ended" not in caplog.text
     assert safe_torch_load(tmp_path / "checkpoints" / "last.ckpt")["global_step"] == 3

@@ -2,8 +2,8 @@
 # Fits a face detector's box calibration on labelled synthetic images, never on the real ones (docs/predict.md).
 defaults:
   - _self_
-  - override hydra/hydra_logging: disabled
-  - override hydra/job_logging: disabled
+  - override hydra/hydra_logging: none
+  - override hydra/job_logging: none
 
 root: ???                  # release-layout folder of labelled images (what cariface.synth writes)
 detector: dlib_hog         # a name of cariface.detect.DETECTORS (blazeface, dlib_hog, dlib_mmod, opencv_haar)

@@ -4,8 +4,8 @@
 # except `workers` key the dataset (same settings + seed -> identical labels).
 defaults:
   - _self_
-  - override hydra/hydra_logging: disabled
-  - override hydra/job_logging: disabled
+  - override hydra/hydra_logging: none
+  - override hydra/job_logging: none
 
 out: null                  # required: dataset folder (release layout, resumable)
 num_samples: 8000          # the paper's 6K artist : 2K augmented proportions via artist_fraction

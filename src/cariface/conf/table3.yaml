@@ -2,8 +2,8 @@
 # Table 3 of the paper on data whose true meshes are known (cariface.fit.table3, docs/fitting.md).
 defaults:
   - _self_
-  - override hydra/hydra_logging: disabled
-  - override hydra/job_logging: disabled
+  - override hydra/hydra_logging: none
+  - override hydra/job_logging: none
 
 root: ???                  # release-layout folder with vertex files (e.g. a cariface.synth set)
 num: 40                    # images fitted, evenly spread over the split
