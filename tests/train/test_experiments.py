@@ -86,6 +86,10 @@ def test_fast_dev_run(name, tmp_path, needs_face_model):
         extra += ["model.encoder.input_size=64", "model.encoder.width=16"]
     # an experiment (appended last by +experiment=) wins over debug's settings, the command line over both
     cfg = compose_cfg([f"+experiment={name}", "debug=fdr", "trainer.accelerator=cpu", *extra], tmp_path)
+    if "real_transfer" in (cfg.get("callbacks") or {}):
+        # the 3D score of the dev meshes has its own tests (tests/callbacks); here it would only
+        # repeat them once per experiment
+        cfg.callbacks.real_transfer.mesh_reference = None
     metrics, objects = train(cfg)
     assert objects["trainer"].global_step == 1
     assert "test/nme_iod" in metrics and "baseline/mean_shape/nme_iod" in metrics
