@@ -18,6 +18,9 @@ plots, and the batched path the training callback uses.
 prints NME per crop scale and per region and writes ``transfer.json``,
 ``transfer_per_image.csv``, ``transfer_bias.png``, ``transfer_ced.png`` and
 ``transfer_grid.png`` (crops with ground truth green, prediction red) into ``--out``.
+It keeps argparse rather than Hydra on purpose: it is a measurement script over one checkpoint
+with positional arguments, like the scripts in ``benchmarks/``, composes no config group, and
+``--help`` lists its options.
 """
 
 from __future__ import annotations
