@@ -78,6 +78,21 @@ def _fit_basis(head: LinearBasis, flat: np.ndarray, method: str, what: str) -> b
     return True
 
 
+class LandmarksOnly:
+    """Mixin for the rows without a mesh (L-PCA, DAN, VCNN): their figures use only the landmark term.
+
+    ``_losses`` gives a zero vertex term (it keeps the logs' keys) and the shared E_lan; ``test_step``
+    hides the batch's meshes, so no vertex error is computed for points that are not a mesh.
+    """
+
+    def _losses(self, batch, out, lm2d):
+        return lm2d.sum() * 0.0, landmark_loss(lm2d, batch["landmarks"].float(), self.hparams.loss_reduction)
+
+    def test_step(self, batch, batch_idx):
+        return super().test_step({k: v for k, v in batch.items() if k not in ("vertices", "has_vertices")},
+                                 batch_idx)
+
+
 class _StartScaled(CariFaceModule):
     """A row whose network takes ``start_scale`` (factor on the encoder head's shape rows at initialisation)."""
 
@@ -127,7 +142,7 @@ class VertexPCAModule(_FixedBasisModule):
                           "V-PCA", "training meshes")
 
 
-class LandmarkPCAModule(_FixedBasisModule):
+class LandmarkPCAModule(LandmarksOnly, _FixedBasisModule):
     """L-PCA detector (:class:`~cariface.model.baselines.networks.LandmarkPCANet`).
 
     Same arguments as :class:`CariFaceModule` plus ``start_scale``; the silhouette update
@@ -146,14 +161,6 @@ class LandmarkPCAModule(_FixedBasisModule):
         lm = training_landmarks(datamodule, settings.get("max_meshes"))
         return _fit_basis(self.net.decoder, normalize_to_box(lm).reshape(len(lm), -1), "L-PCA",
                           "training landmark sets")
-
-    def _losses(self, batch, out, lm2d):
-        # no mesh: only the landmark term (the vertex term is a zero that keeps the logs' keys)
-        return lm2d.sum() * 0.0, landmark_loss(lm2d, batch["landmarks"].float(), self.hparams.loss_reduction)
-
-    def test_step(self, batch, batch_idx):
-        return super().test_step({k: v for k, v in batch.items() if k not in ("vertices", "has_vertices")},
-                                 batch_idx)
 
     def on_test_epoch_end(self) -> None:
         super().on_test_epoch_end()

@@ -25,7 +25,7 @@ import torch
 from cariface.data.crop import crop_landmarks, make_crop, square_from_landmarks
 from cariface.geometry.landmarks import LEFT_EYE_OUTER, RIGHT_EYE_OUTER
 from cariface.model.baselines.dan import DANNet
-from cariface.model.baselines.modules import training_landmarks
+from cariface.model.baselines.modules import LandmarksOnly, training_landmarks
 from cariface.model.baselines.point_regressor import PointRegressorNet
 from cariface.model.baselines.vcnn import VCNNNet
 from cariface.model.losses import landmark_loss
@@ -75,7 +75,7 @@ def training_crop_landmarks(datamodule, image_size: int, max_items: int | None =
     return np.stack([crop_landmarks(p, make_crop(*square_from_landmarks(p, scale), int(image_size))) for p in lm])
 
 
-class PointRegressorModule(CariFaceModule):
+class PointRegressorModule(LandmarksOnly, CariFaceModule):
     """A 2D landmark regressor row (module docstring). Same arguments as :class:`CariFaceModule`;
     ``model.encoder`` holds the row's own architecture settings (the network class's ``settings``);
     ``silhouette_update`` is off (no contour)."""
@@ -124,14 +124,6 @@ class PointRegressorModule(CariFaceModule):
             for t, value in enumerate(per_stage, 1):
                 self.log(f"train/loss_stage{t}", value, batch_size=B)
         return loss
-
-    def _losses(self, batch, out, lm2d):
-        # validation / test figures: the shared E_lan (the vertex term is a zero that keeps the logs' keys)
-        return lm2d.sum() * 0.0, landmark_loss(lm2d, batch["landmarks"].float(), self.hparams.loss_reduction)
-
-    def test_step(self, batch, batch_idx):
-        return super().test_step({k: v for k, v in batch.items() if k not in ("vertices", "has_vertices")},
-                                 batch_idx)
 
     def _param_groups(self) -> list:
         # one rate for every layer: the row's CNN has no pretrained backbone to hold back
