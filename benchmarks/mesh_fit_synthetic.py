@@ -21,6 +21,7 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
+from cariface.eval.mesh3d import fit_similarity
 from cariface.eval.metrics import landmark_errors
 from cariface.geometry.camera import project
 from cariface.inference.consistency import MeshConsistency
@@ -28,11 +29,8 @@ from cariface.model.checkpoint import load_network
 
 
 def _similarity_rmse(a: np.ndarray, b: np.ndarray) -> float:
-    am, bm = a - a.mean(0), b - b.mean(0)
-    u, s, vt = np.linalg.svd(am.T @ bm)
-    d = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
-    c = (s * np.diag(d)).sum() / (am ** 2).sum()
-    return float(np.sqrt(((c * am @ (u @ d @ vt) - bm) ** 2).sum(1).mean()))
+    """RMSE between (V, 3) meshes after the best similarity of ``a`` onto ``b`` (the 3D score's fit)."""
+    return float(np.sqrt(((fit_similarity(a, b).apply(a) - b) ** 2).sum(1).mean()))
 
 
 def main(argv: list[str] | None = None) -> int:
