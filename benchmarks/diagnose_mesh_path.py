@@ -10,7 +10,12 @@ against the labels, per region, in inter-ocular NME (percent):
 * B: the true mesh under the predicted pose (the pose's share of the error);
 * C: the predicted mesh under the true pose (the shape's share, in the true frame);
 * D: the predicted mesh under its own best pose (the shape alone: any frame offset removed);
-* E: the true mesh under the true pose (the floor: the pose fit and the label-free contour rule).
+* E: the true mesh under the true pose (the floor: the pose fit and the label-free contour rule);
+* F: case A with the contour vertices the labels choose (the paper's training update at test: what
+  a perfect contour choice on the predicted mesh would give);
+* G: case A with the contour vertices the label-free rule picks on the *true* mesh under the
+  predicted pose (whether the rule's choice on the predicted mesh is what loses, or the mesh's
+  contour itself).
 
 The "true pose" is the weak-perspective pose that best maps the true mesh's inner landmark
 vertices onto the labelled inner landmarks (a least-squares fit, so its own error is E's);
@@ -79,7 +84,7 @@ def main(run: str, ckpt: str | None = None) -> None:
         dm.use_template(model.template)
     dm.prepare_data()
     dm.setup("test")
-    rows: dict[str, list] = {k: [] for k in ("A", "B", "C", "D", "E")}
+    rows: dict[str, list] = {k: [] for k in ("A", "B", "C", "D", "E", "F", "G")}
     iods, vr, vr_sim, vr_rig, s_ratio, rot_err, t_err = [], [], [], [], [], [], []
     ids_fixed = model.landmark_ids
     inner = torch.arange(17, 68)
@@ -113,6 +118,15 @@ def main(run: str, ckpt: str | None = None) -> None:
             rows["D"].append(label_free(pv, bp))
             # E: true mesh, true pose (the floor: pose fit + label-free contour rule)
             rows["E"].append(label_free(gv, tp))
+            # F: the labels choose the contour; G: the true mesh's label-free choice, on the predicted mesh
+            by_label = update_landmark_ids(pv, pp, model.landmark_ids, model.contour_candidates, gt, mode="label")
+            rows["F"].append(project(gather_landmarks(pv, by_label), pp).numpy())
+            if model.visibility_contour:
+                true_ids = update_landmark_ids(gv, pp, model.landmark_ids, model.contour_candidates,
+                                               mode="visibility", faces=model.faces)
+            else:
+                true_ids = model.landmark_ids.expand(B, 68)
+            rows["G"].append(project(gather_landmarks(pv, true_ids), pp).numpy())
             g = gt.numpy()
             iods.append(np.linalg.norm(g[:, 36] - g[:, 45], axis=-1))
             for i in range(B):
@@ -135,7 +149,9 @@ def main(run: str, ckpt: str | None = None) -> None:
     iod = np.concatenate(iods)
     res = {}
     names = {"A": "both predicted (as scored)", "B": "true mesh, predicted pose", "C": "predicted mesh, true pose",
-             "D": "predicted mesh, its best pose (shape only)", "E": "true mesh, true pose (floor)"}
+             "D": "predicted mesh, its best pose (shape only)", "E": "true mesh, true pose (floor)",
+             "F": "as A, contour chosen by the labels (diagnosis)",
+             "G": "as A, contour ids the rule picks on the true mesh"}
     print(f"images: {len(gt)}")
     print("| case | " + " | ".join(REGIONS) + " |")
     print("| --- |" + " ---: |" * len(REGIONS))

@@ -14,6 +14,11 @@ outer-eye-corner units; docs/metrics.md), and so is the template's mean shape.
 Prints one row per picture and the means (percent of the eye-corner distance), how many
 pictures are closer than the mean shape, and the 2D NME of the written landmarks and of
 the mesh's projected ones; ``--csv`` writes the per-picture rows.
+
+``--fit-landmarks truth`` is a diagnosis, never a prediction: the fit is given each
+picture's hand-marked landmarks instead of the network's, so the table says how close to
+``alive/`` the fitted mesh could come with perfect 2D landmarks (the part of the 3D error
+the fit's shape prior leaves, against the part the 2D error brings).
 """
 
 from __future__ import annotations
@@ -42,11 +47,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--csv", type=Path, default=None)
     ap.add_argument("--mesh-fit", choices=("fit", "network"), default="fit",
                     help="the mesh consistency step (fit, predict's default) or the raw network mesh")
-    ap.add_argument("--fit-landmarks", choices=("mesh", "network"), default="mesh",
-                    help="with the fit: write the fitted mesh's projections or the network's landmarks")
+    ap.add_argument("--fit-landmarks", choices=("mesh", "network", "truth"), default="mesh",
+                    help="with the fit: write the fitted mesh's projections or the network's landmarks; "
+                         "truth: fit to the hand-marked landmarks (a diagnosis, see the docstring)")
     ap.add_argument("--fit", nargs="*", default=[], metavar="KEY=VALUE",
                     help="mesh fit settings (directions, regulariser, iterations, jacobian)")
     args = ap.parse_args(argv)
+    if args.fit_landmarks == "truth" and args.mesh_fit != "fit":
+        raise SystemExit("--fit-landmarks truth is a diagnosis of the fit: it needs --mesh-fit fit")
 
     folder = resolve_folder(args.folder)
     if folder is None or not folder.is_dir():
@@ -63,8 +71,12 @@ def main(argv: list[str] | None = None) -> int:
 
         settings = {k: (v if k == "jacobian" else float(v) if k == "regulariser" else int(v))
                     for k, v in (kv.split("=", 1) for kv in args.fit)}
-        kw["mesh_fit"] = MeshConsistency(landmarks=args.fit_landmarks, **settings)
+        consistency = MeshConsistency(landmarks="mesh" if args.fit_landmarks == "truth" else args.fit_landmarks,
+                                      **settings)
+        # the truth diagnosis fits after the prediction, to the labels (fit_to_truth below)
+        kw["mesh_fit"] = None if args.fit_landmarks == "truth" else consistency
     predictor = Predictor.from_checkpoint(args.ckpt, crop_scale=args.crop_scale, **kw)
+    truth_fit = consistency.fit_for(predictor.model) if args.fit_landmarks == "truth" else None
     records, bad = read_caricature_data(folder, "all", on_bad_sample="skip")
     records = sorted(records, key=lambda r: r.name)
     names, verts, ids, written, projected, gts = [], [], [], [], [], []
@@ -72,19 +84,26 @@ def main(argv: list[str] | None = None) -> int:
         if not scorer.has(r.name):
             continue
         box = [*r.landmarks.min(0), *r.landmarks.max(0)]  # only the box of the labels reaches the model
-        out = predictor.predict(read_image(r.image_path), box=box)
+        rgb = read_image(r.image_path)
+        out = predictor.predict(rgb, box=box)
         names.append(r.name)
+        gts.append(r.landmarks)
+        if truth_fit is not None:
+            v, i, lm = fit_to_truth(predictor, truth_fit, rgb, out, r.landmarks)
+            verts.append(v), ids.append(i), written.append(r.landmarks), projected.append(lm)
+            continue
         verts.append(out.vertices)
         ids.append(out.landmark_ids)
         written.append(out.landmarks)
         projected.append(out.vertices_image[out.landmark_ids, :2])
-        gts.append(r.landmarks)
     tpl = predictor.model.template
     rows, _ = scorer.score(names, np.asarray(verts), np.asarray(ids), np.asarray(tpl.faces), tpl)
     skipped = len(records) - len(rows)
     print(f"checkpoint: {args.ckpt}\npictures: {folder}  scored {len(rows)}, skipped {skipped + len(bad)} "
           f"(no reference or unreadable); references: {where}")
     print(f"mesh: {predictor.mesh_source} ({args.mesh_fit}, landmarks {args.fit_landmarks}, {args.fit})")
+    if truth_fit is not None:
+        print("DIAGNOSIS: the fit saw the hand-marked landmarks (the 'written' ones below are those labels)")
     print(f"crop {args.crop_scale:g} x the ground-truth box, {predictor.refine_passes} refinement pass(es); "
           "contour ids: the prediction's (label-free rule), the mean shape's: the template's")
     if not rows:
@@ -109,6 +128,23 @@ def main(argv: list[str] | None = None) -> int:
         write_per_image_csv(args.csv, [r.name for r in rows], cols)
         print(f"written to {args.csv}")
     return 0
+
+
+def fit_to_truth(predictor, fit, rgb: np.ndarray, out, truth: np.ndarray):
+    """The diagnosis of ``--fit-landmarks truth``: the network's mesh on the prediction's last crop,
+    fitted to the hand-marked landmarks ``truth`` (68, 2) image px -> (vertices (V, 3), landmark ids
+    (68,), the fitted mesh's projected landmarks (68, 2) image px)."""
+    import torch
+
+    from cariface.data.crop import crop_landmarks, uncrop_landmarks
+    from cariface.inference.faces import crop_tensor
+
+    net = predictor.model
+    res = net.infer(crop_tensor(rgb, out.crop, net.image_size)[None])
+    target = torch.as_tensor(crop_landmarks(truth, out.crop), dtype=torch.float32)[None]
+    f = fit(res.dr, res.pose, target)
+    return (f.vertices[0].double().numpy(), f.landmark_ids[0].numpy(),
+            uncrop_landmarks(f.landmarks[0].double().numpy(), out.crop))
 
 
 if __name__ == "__main__":

@@ -262,5 +262,14 @@ def test_the_3d_table_command_scores_the_predictor_meshes(tmp_path, capsys):
         rows = list(csv.DictReader(fh))
     assert [r["name"] for r in rows] == ["1.jpg", "2.jpg"]
     assert all(float(r["mesh_lm3d_mean_shape"]) < 1e-6 < float(r["mesh_lm3d"]) for r in rows)
+    # the truth diagnosis: the fit sees the labels, so its mesh projects closer to them than the
+    # fit to the (one-step) network's own landmarks does
+    projected = lambda text: float(text.split("projected landmarks ")[1].split(" %")[0])  # noqa: E731
+    assert mod.main([str(ckpt), str(folder), "--refine", "0", "--fit-landmarks", "truth"]) == 0
+    truth = capsys.readouterr().out
+    assert "DIAGNOSIS" in truth and "written landmarks 0.00 %" in truth
+    assert projected(truth) < projected(out)
+    with pytest.raises(SystemExit, match="needs --mesh-fit fit"):
+        mod.main([str(ckpt), str(folder), "--fit-landmarks", "truth", "--mesh-fit", "network"])
     with pytest.raises(SystemExit, match="no reference meshes"):
         mod.main([str(ckpt), str(_real_folder(tmp_path / "bare", 1))])

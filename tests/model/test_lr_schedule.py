@@ -122,3 +122,34 @@ def test_backbone_lr_scale_moves_the_backbone_less():
 def test_backbone_lr_scale_rejects_bad_values(bad):
     with pytest.raises(ValueError, match="lr_scale"):
         _scaled_model(bad)
+
+
+def test_decoder_lr_scale_moves_the_basis_less_and_keeps_every_parameter_once():
+    """decoder_lr_scale: one identical Adam step moves the decoder's last layer by that factor as much, the
+    rest as before; with the backbone scaled too, three groups cover every parameter once."""
+    import torch
+
+    def model(**kw):
+        return CariFaceModule(template="tiny", template_obj=tiny_template(), image_size=32,
+                              encoder={"arch": "resnet18", "lr_scale": kw.pop("lr_scale", 1.0)}, pca_init=False,
+                              decoder_hidden=[16, 8], shape_dim=8,
+                              optimizer={"_target_": "torch.optim.Adam", "_partial_": True, "lr": 1e-3}, **kw)
+
+    moves = {}
+    for scale in (1.0, 0.1):
+        torch.manual_seed(0)
+        m = model(decoder_lr_scale=scale)
+        opt = m.configure_optimizers()
+        last, first = m.net.decoder.last.weight, m.net.decoder.body[0].weight
+        before = last.detach().clone(), first.detach().clone()
+        m.net.decoder(torch.randn(2, 8)).square().sum().backward()
+        opt.step()
+        moves[scale] = [(w.detach() - b).abs().max().item() for w, b in zip((last, first), before)]
+    assert moves[0.1][0] == pytest.approx(0.1 * moves[1.0][0], rel=1e-4)
+    assert moves[0.1][1] == pytest.approx(moves[1.0][1], rel=1e-6)
+    groups = model(decoder_lr_scale=0.5, lr_scale=0.25).configure_optimizers().param_groups
+    assert [g["lr"] for g in groups] == pytest.approx([2.5e-4, 5e-4, 1e-3])
+    ids = [id(p) for g in groups for p in g["params"]]
+    assert len(ids) == len(set(ids)) == len(list(m.parameters()))
+    with pytest.raises(ValueError, match="model.decoder_lr_scale"):
+        model(decoder_lr_scale=0)

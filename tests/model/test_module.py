@@ -268,3 +268,28 @@ def test_checkpoints_from_before_the_network_moved_load_everywhere(template, tmp
     L.Trainer(max_steps=2, **kw).fit(again, datamodule=dm, ckpt_path=tmp_path / "old.ckpt", weights_only=True)
     for a, b in zip(again.net.parameters(), m.net.parameters()):  # (batch-norm statistics move in the step)
         torch.testing.assert_close(a, b)  # restored from the old keys, not left at the new module's start
+
+
+def test_train_contour_eval_trains_the_vertices_the_test_scores(template):
+    """``train_contour="eval"``: E_lan's contour vertices are the label-free ones inference scores, whatever
+    the labels; "both" averages that term with the paper's label-chosen one."""
+    from cariface.model.losses import landmark_loss
+
+    torch.manual_seed(0)
+    m = _model(template, train_contour="eval").eval()  # eval mode: batch norm gives the same numbers twice
+    image = torch.randn(2, 3, 64, 64)
+    res = m.net.infer(image)
+    out = m(image)
+    for far in (torch.zeros(2, 68, 2), torch.full((2, 68, 2), 500.0)):
+        lm = m.net.label_landmarks(out["vertices"], out["pose"], far, "eval")
+        torch.testing.assert_close(lm, res.landmarks, atol=1e-4, rtol=0)
+    target = res.landmarks + torch.randn(2, 68, 2) * 3
+    by_label = m.net.label_landmarks(out["vertices"], out["pose"], target, "label")
+    batch = {"image": image, "landmarks": target, "vertices": out["vertices"].detach() + 0.01}
+    both = _model(template, train_contour="both").eval()
+    both.load_state_dict(m.state_dict())
+    l_ver = ((out["vertices"] - batch["vertices"]) ** 2).sum(-1).sum(-1).mean()
+    want = l_ver + both.lambda_lan * 0.5 * (landmark_loss(by_label, target) + landmark_loss(res.landmarks, target))
+    torch.testing.assert_close(both.training_step(batch, 0), want, rtol=1e-4, atol=1e-6)
+    with pytest.raises(ValueError, match="model.train_contour"):
+        _model(template, train_contour="labels")

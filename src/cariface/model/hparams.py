@@ -18,6 +18,7 @@ from cariface.model.landmark_head import HEAD_POINTS
 from cariface.model.lr_schedule import check_lr_schedule
 
 EVAL_CONTOUR_MODES = ("visibility", "fixed")
+TRAIN_CONTOUR_MODES = ("label", "eval", "both")
 HEAD_DEFAULTS = {"enabled": False, "weight": 1.0, "points": "inner", "width": 64}
 
 NETWORK_KEYS = ("image_size", "encoder", "shape_dim", "decoder_hidden", "silhouette_update", "eval_contour",
@@ -59,12 +60,12 @@ def check_eval_contour(eval_contour: str) -> str:
 
 
 def module_hparams(template, image_size, encoder, shape_dim, decoder_hidden, pca_init, pca, silhouette_update,
-                   eval_contour, lambda_ver, lambda_lan, loss_reduction, optimizer, solver_backend, box_fill,
+                   eval_contour, train_contour, decoder_lr_scale, lambda_ver, lambda_lan, loss_reduction, optimizer, solver_backend, box_fill,
                    test_keep_images, landmark_head, eval_flip, lr_schedule, predict_refine) -> dict:
     """The checked, plain-typed hyper-parameters a module stores (the arguments of ``CariFaceModule``).
 
     Raises:
-        ValueError: naming the setting (``model.encoder.lr_scale``, ``model.eval_contour``,
+        ValueError: naming the setting (``model.encoder.lr_scale``, ``model.eval_contour``, ``model.train_contour``,
             ``model.landmark_head.*``, ``model.loss_reduction``, ``model.lr_schedule.*``,
             ``model.predict_refine.*``) that is out of range.
     """
@@ -73,6 +74,11 @@ def module_hparams(template, image_size, encoder, shape_dim, decoder_hidden, pca
     if not isinstance(lr_scale, (int, float)) or isinstance(lr_scale, bool) or not 0 < float(lr_scale) < float("inf"):
         raise ValueError(f"model.encoder.lr_scale must be a positive number (the backbone's rate / the optimiser's), "
                          f"got {lr_scale!r}")
+    for name, value in (("model.decoder_lr_scale", decoder_lr_scale),):
+        if not isinstance(value, (int, float)) or isinstance(value, bool) or not 0 < float(value) < float("inf"):
+            raise ValueError(f"{name} must be a positive number (a rate / the optimiser's), got {value!r}")
+    if train_contour not in TRAIN_CONTOUR_MODES:
+        raise ValueError(f"model.train_contour must be one of {TRAIN_CONTOUR_MODES}, got {train_contour!r}")
     if loss_reduction not in ("sum", "mean"):
         raise ValueError(f"model.loss_reduction must be 'sum' or 'mean', got {loss_reduction!r}")
     return {
@@ -85,6 +91,8 @@ def module_hparams(template, image_size, encoder, shape_dim, decoder_hidden, pca
         "pca": plain(pca) or {},
         "silhouette_update": bool(silhouette_update),
         "eval_contour": check_eval_contour(eval_contour),
+        "train_contour": str(train_contour),
+        "decoder_lr_scale": float(decoder_lr_scale),
         "lambda_ver": float(lambda_ver),
         "lambda_lan": float(lambda_lan),
         "loss_reduction": str(loss_reduction),

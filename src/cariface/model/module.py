@@ -66,7 +66,12 @@ class CariFaceModule(L.LightningModule):
         eval_contour: how validation, test, ``evaluate`` and the Predictor choose the
             17 contour vertices, without labels: "visibility" (the label-free
             silhouette rule, when ``silhouette_update`` is on) or "fixed" (the
-            template's landmark ids). Training always uses the label rule.
+            template's landmark ids).
+        train_contour: which contour vertices E_lan trains (with ``silhouette_update``): "label"
+            (the paper's update: the candidates closest to the labels), "eval" (the label-free rule
+            of ``eval_contour``, the vertices the test scores) or "both" (the mean of the two
+            E_lan terms). docs/training.md says why "eval" exists.
+        decoder_lr_scale: the decoder's last layer's learning rate / the optimiser's (:meth:`_param_groups`).
         lambda_ver, lambda_lan: initial loss weights (the LambdaSchedule callback updates them).
         loss_reduction: "sum" (over points, then batch mean) or "mean".
         optimizer: Hydra node (``_target_``, ``_partial_: true``, lr, ...) as a plain dict.
@@ -101,6 +106,8 @@ class CariFaceModule(L.LightningModule):
         pca: dict | None = None,
         silhouette_update: bool = True,
         eval_contour: str = "visibility",
+        train_contour: str = "label",
+        decoder_lr_scale: float = 1.0,
         lambda_ver: float = 1.0,
         lambda_lan: float = 1e-5,
         loss_reduction: str = "sum",
@@ -117,7 +124,7 @@ class CariFaceModule(L.LightningModule):
         super().__init__()
         self.save_hyperparameters(module_hparams(
             template, image_size, encoder, shape_dim, decoder_hidden, pca_init, pca, silhouette_update,
-            eval_contour, lambda_ver, lambda_lan, loss_reduction, optimizer, solver_backend, box_fill,
+            eval_contour, train_contour, decoder_lr_scale, lambda_ver, lambda_lan, loss_reduction, optimizer, solver_backend, box_fill,
             test_keep_images, landmark_head, eval_flip, lr_schedule, predict_refine))
         if template_obj is None and str(template) in ("None", "dataset", ""):
             raise ValueError(
@@ -204,8 +211,13 @@ class CariFaceModule(L.LightningModule):
 
     def training_step(self, batch, batch_idx):
         out = self(batch["image"])
-        lm2d = self.net.label_landmarks(out["vertices"], out["pose"], batch["landmarks"])
+        rule = self.hparams.get("train_contour", "label") if self.hparams.silhouette_update else "label"
+        lm2d = self.net.label_landmarks(out["vertices"], out["pose"], batch["landmarks"],
+                                        "label" if rule == "both" else rule)
         l_ver, l_lan = self._losses(batch, out, lm2d)
+        if rule == "both":
+            lm_eval = self.net.label_landmarks(out["vertices"], out["pose"], batch["landmarks"], "eval")
+            l_lan = 0.5 * (l_lan + landmark_loss(lm_eval, batch["landmarks"].float(), self.hparams.loss_reduction))
         loss = self.lambda_ver * l_ver + self.lambda_lan * l_lan
         B = batch["image"].shape[0]
         if "head_landmarks" in out:  # the landmark head's loss against every labelled point
@@ -333,22 +345,32 @@ class CariFaceModule(L.LightningModule):
 
     # ------------------------------------------------------------- optimiser
     def _param_groups(self) -> list:
-        """The optimiser's parameter groups: all parameters, or the backbone apart.
+        """The optimiser's parameter groups: all parameters, or the backbone and the decoder's basis apart.
 
         With ``encoder.lr_scale`` s != 1 the encoder's layers before its final linear
         head learn at s x the optimiser's rate (a sim-to-real switch: a small s keeps the
-        ImageNet features, which real pictures share, closer to where they started); the
-        head, the decoder, the pose and the 2D landmark head keep the full rate.
+        ImageNet features, which real pictures share, closer to where they started). With
+        ``decoder_lr_scale`` d != 1 the decoder's last layer (the PCA-initialised basis) learns at
+        d x the rate: Adam moves each of its 9V x 500 weights by about the rate per step whatever
+        its gradient, which over a training adds a random part to the basis columns comparable to
+        the trailing components (docs/training.md). The rest keeps the full rate.
         """
         scale = float(self.hparams.encoder.get("lr_scale", 1.0))
-        if scale == 1.0:
+        basis_scale = float(self.hparams.get("decoder_lr_scale", 1.0))
+        groups, taken = [], set()
+        if scale != 1.0:
+            encoder = self.net.encoder
+            head = {id(p) for p in encoder.head.parameters()}
+            backbone = [p for p in encoder.parameters() if id(p) not in head]
+            groups.append({"params": backbone, "lr_scale": scale})
+            taken |= {id(p) for p in backbone}
+        last = getattr(getattr(self.net, "decoder", None), "last", None)
+        if basis_scale != 1.0 and isinstance(last, torch.nn.Linear):
+            groups.append({"params": list(last.parameters()), "lr_scale": basis_scale})
+            taken |= {id(p) for p in last.parameters()}
+        if not groups:
             return list(self.parameters())
-        encoder = self.net.encoder
-        head = {id(p) for p in encoder.head.parameters()}
-        backbone = [p for p in encoder.parameters() if id(p) not in head]
-        inner = {id(p) for p in backbone}
-        rest = [p for p in self.parameters() if id(p) not in inner]
-        return [{"params": backbone, "lr_scale": scale}, {"params": rest}]
+        return [*groups, {"params": [p for p in self.parameters() if id(p) not in taken]}]
 
     def configure_optimizers(self):
         # not hydra's instantiate: the node may come from a checkpoint file (cariface.utils.targets)

@@ -128,10 +128,17 @@ class CariFaceNet(nn.Module):
             out["head_landmarks"] = head
         return out
 
-    def label_landmarks(self, vertices: torch.Tensor, pose: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    def label_landmarks(self, vertices: torch.Tensor, pose: torch.Tensor, target: torch.Tensor,
+                        rule: str = "label") -> torch.Tensor:
         """Training only: landmarks (B,68,2) crop px of vertices (B,V,3) and pose (B,6) with the contour
-        vertices chosen by the labels ``target`` (B,68,2) (the paper's update, when ``silhouette_update``)."""
-        if not self.silhouette_update:
+        vertices chosen by the labels ``target`` (B,68,2) (``rule`` "label": the paper's update, when
+        ``silhouette_update``) or by the label-free rule inference uses (``rule`` "eval": the
+        vertices the test scores, :meth:`_label_free_ids`)."""
+        if rule == "eval":
+            ids = self._label_free_ids(vertices.detach(), pose.detach())
+        elif rule != "label":
+            raise ValueError(f"contour rule must be 'label' or 'eval', got {rule!r}")
+        elif not self.silhouette_update:
             ids = self.landmark_ids.expand(vertices.shape[0], NUM_LANDMARKS)
         else:
             ids = update_landmark_ids(vertices, pose, self.landmark_ids, self.contour_candidates, target, "label",

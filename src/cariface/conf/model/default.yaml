@@ -17,6 +17,9 @@ pca:                       # settings of that PCA (cariface.space.pca.load_or_bu
   cache_dir: null          # null: DATASET/cache, or $CARIFACE_CACHE/pca for in-memory meshes
 silhouette_update: true   # training: contour vertices chosen with the labels (the paper's update)
 eval_contour: visibility   # validation/test/evaluate/Predictor, no labels: visibility (label-free rule) | fixed (template ids)
+train_contour: label       # the contour vertices E_lan trains: label (the paper's update) | eval (eval_contour's
+                           # label-free rule: the vertices the test scores) | both (the mean of the two terms)
+decoder_lr_scale: 1.0      # the decoder's last (PCA-initialised) layer's learning rate / the optimiser's
 lambda_ver: 1.0            # the one place the loss weights are set; callbacks/lambda_schedule reads them
 lambda_lan: 1.0e-5         # (before its switch_step; lambda_lan_end after it)
 loss_reduction: sum        # sum over points then mean over the batch (paper balance) | mean
