@@ -97,12 +97,16 @@ def test_fast_dev_run(name, tmp_path, needs_face_model):
 
 
 def test_paper_protocol_fitted_pca_and_last_checkpoint(tmp_path):
-    """paper and its ablations: Eq. 5-fitted DRs for the PCA, the last checkpoint tested; demo selects on val."""
-    for name in ("paper", "ablation_noaug", "ablation_nosil", "ablation_nopca"):
+    """paper and its ablations: Eq. 5-fitted DRs for the PCA, the last checkpoint tested, the rebalanced lambdas
+    and the contour trained by the test's rule; demo selects on val and keeps the model defaults."""
+    for name in ("paper", "ablation_noaug", "ablation_nosil", "ablation_nopca", "table2_ours", "table2_drpca"):
         cfg = compose_cfg([f"+experiment={name}"], tmp_path / name)
         assert cfg.model.pca.source == "fitted" and cfg.test_ckpt == "last", name
+        assert cfg.model.train_contour == "eval" and cfg.model.lambda_lan == 3e-4, name
+        assert cfg.callbacks.lambda_schedule.lambda_lan_end == 3e-2, name
     demo = compose_cfg(["+experiment=demo"], tmp_path / "demo")
     assert demo.test_ckpt == "best" and demo.model.eval_contour == "visibility"
+    assert demo.model.train_contour == "label" and demo.model.decoder_lr_scale == 1.0
 
 
 def test_demo_uses_the_transfer_world_and_augmentation_at_a_smaller_budget(tmp_path):

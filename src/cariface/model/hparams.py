@@ -60,8 +60,9 @@ def check_eval_contour(eval_contour: str) -> str:
 
 
 def module_hparams(template, image_size, encoder, shape_dim, decoder_hidden, pca_init, pca, silhouette_update,
-                   eval_contour, train_contour, decoder_lr_scale, lambda_ver, lambda_lan, loss_reduction, optimizer, solver_backend, box_fill,
-                   test_keep_images, landmark_head, eval_flip, lr_schedule, predict_refine) -> dict:
+                   eval_contour, train_contour, decoder_lr_scale, lambda_ver, lambda_lan, loss_reduction, optimizer,
+                   solver_backend, box_fill, test_keep_images, landmark_head, eval_flip, lr_schedule,
+                   predict_refine) -> dict:
     """The checked, plain-typed hyper-parameters a module stores (the arguments of ``CariFaceModule``).
 
     Raises:
@@ -74,9 +75,10 @@ def module_hparams(template, image_size, encoder, shape_dim, decoder_hidden, pca
     if not isinstance(lr_scale, (int, float)) or isinstance(lr_scale, bool) or not 0 < float(lr_scale) < float("inf"):
         raise ValueError(f"model.encoder.lr_scale must be a positive number (the backbone's rate / the optimiser's), "
                          f"got {lr_scale!r}")
-    for name, value in (("model.decoder_lr_scale", decoder_lr_scale),):
-        if not isinstance(value, (int, float)) or isinstance(value, bool) or not 0 < float(value) < float("inf"):
-            raise ValueError(f"{name} must be a positive number (a rate / the optimiser's), got {value!r}")
+    value = decoder_lr_scale
+    if not isinstance(value, (int, float)) or isinstance(value, bool) or not 0 < float(value) < float("inf"):
+        raise ValueError(f"model.decoder_lr_scale must be a positive number (the decoder's last layer's rate / "
+                         f"the optimiser's), got {value!r}")
     if train_contour not in TRAIN_CONTOUR_MODES:
         raise ValueError(f"model.train_contour must be one of {TRAIN_CONTOUR_MODES}, got {train_contour!r}")
     if loss_reduction not in ("sum", "mean"):

@@ -124,8 +124,8 @@ class CariFaceModule(L.LightningModule):
         super().__init__()
         self.save_hyperparameters(module_hparams(
             template, image_size, encoder, shape_dim, decoder_hidden, pca_init, pca, silhouette_update,
-            eval_contour, train_contour, decoder_lr_scale, lambda_ver, lambda_lan, loss_reduction, optimizer, solver_backend, box_fill,
-            test_keep_images, landmark_head, eval_flip, lr_schedule, predict_refine))
+            eval_contour, train_contour, decoder_lr_scale, lambda_ver, lambda_lan, loss_reduction, optimizer,
+            solver_backend, box_fill, test_keep_images, landmark_head, eval_flip, lr_schedule, predict_refine))
         if template_obj is None and str(template) in ("None", "dataset", ""):
             raise ValueError(
                 f"template {template!r} names no mesh and no Template was given (the data module has none); "
