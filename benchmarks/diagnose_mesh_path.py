@@ -89,13 +89,17 @@ def main(run: str, ckpt: str | None = None) -> None:
     ids_fixed = model.landmark_ids
     inner = torch.arange(17, 68)
 
-    def label_free(vertices, pose):
+    def label_free_ids(vertices, pose):
         if model.visibility_contour:
-            ids = update_landmark_ids(vertices, pose, model.landmark_ids, model.contour_candidates, mode="visibility",
-                                      faces=model.faces)
-        else:
-            ids = model.landmark_ids.expand(vertices.shape[0], 68)
+            return update_landmark_ids(vertices, pose, model.landmark_ids, model.contour_candidates,
+                                       mode="visibility", faces=model.faces)
+        return model.landmark_ids.expand(vertices.shape[0], 68)
+
+    def placed(vertices, ids, pose):
         return project(gather_landmarks(vertices, ids), pose).numpy()
+
+    def label_free(vertices, pose):
+        return placed(vertices, label_free_ids(vertices, pose), pose)
     with torch.no_grad():
         for batch in dm.test_dataloader():
             if "image" not in batch:
@@ -120,13 +124,8 @@ def main(run: str, ckpt: str | None = None) -> None:
             rows["E"].append(label_free(gv, tp))
             # F: the labels choose the contour; G: the true mesh's label-free choice, on the predicted mesh
             by_label = update_landmark_ids(pv, pp, model.landmark_ids, model.contour_candidates, gt, mode="label")
-            rows["F"].append(project(gather_landmarks(pv, by_label), pp).numpy())
-            if model.visibility_contour:
-                true_ids = update_landmark_ids(gv, pp, model.landmark_ids, model.contour_candidates,
-                                               mode="visibility", faces=model.faces)
-            else:
-                true_ids = model.landmark_ids.expand(B, 68)
-            rows["G"].append(project(gather_landmarks(pv, true_ids), pp).numpy())
+            rows["F"].append(placed(pv, by_label, pp))
+            rows["G"].append(placed(pv, label_free_ids(gv, pp), pp))
             g = gt.numpy()
             iods.append(np.linalg.norm(g[:, 36] - g[:, 45], axis=-1))
             for i in range(B):

@@ -90,12 +90,13 @@ def main(argv: list[str] | None = None) -> int:
         gts.append(r.landmarks)
         if truth_fit is not None:
             v, i, lm = fit_to_truth(predictor, truth_fit, rgb, out, r.landmarks)
-            verts.append(v), ids.append(i), written.append(r.landmarks), projected.append(lm)
-            continue
-        verts.append(out.vertices)
-        ids.append(out.landmark_ids)
-        written.append(out.landmarks)
-        projected.append(out.vertices_image[out.landmark_ids, :2])
+            w = r.landmarks
+        else:
+            v, i, w, lm = out.vertices, out.landmark_ids, out.landmarks, out.vertices_image[out.landmark_ids, :2]
+        verts.append(v)
+        ids.append(i)
+        written.append(w)
+        projected.append(lm)
     tpl = predictor.model.template
     rows, _ = scorer.score(names, np.asarray(verts), np.asarray(ids), np.asarray(tpl.faces), tpl)
     skipped = len(records) - len(rows)

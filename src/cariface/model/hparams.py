@@ -59,6 +59,12 @@ def check_eval_contour(eval_contour: str) -> str:
     return str(eval_contour)
 
 
+def _check_rate_scale(name: str, value: Any, what: str) -> None:
+    """ValueError naming ``name`` unless ``value`` is a finite positive number (a rate / the optimiser's)."""
+    if not isinstance(value, (int, float)) or isinstance(value, bool) or not 0 < float(value) < float("inf"):
+        raise ValueError(f"{name} must be a positive number ({what} / the optimiser's), got {value!r}")
+
+
 def module_hparams(template, image_size, encoder, shape_dim, decoder_hidden, pca_init, pca, silhouette_update,
                    eval_contour, train_contour, decoder_lr_scale, lambda_ver, lambda_lan, loss_reduction, optimizer,
                    solver_backend, box_fill, test_keep_images, landmark_head, eval_flip, lr_schedule,
@@ -66,19 +72,14 @@ def module_hparams(template, image_size, encoder, shape_dim, decoder_hidden, pca
     """The checked, plain-typed hyper-parameters a module stores (the arguments of ``CariFaceModule``).
 
     Raises:
-        ValueError: naming the setting (``model.encoder.lr_scale``, ``model.eval_contour``, ``model.train_contour``,
+        ValueError: naming the setting (``model.encoder.lr_scale``, ``model.decoder_lr_scale``,
+            ``model.eval_contour``, ``model.train_contour``,
             ``model.landmark_head.*``, ``model.loss_reduction``, ``model.lr_schedule.*``,
             ``model.predict_refine.*``) that is out of range.
     """
     encoder = plain(encoder) or {"arch": "resnet34", "weights": None}
-    lr_scale = encoder.get("lr_scale", 1.0)
-    if not isinstance(lr_scale, (int, float)) or isinstance(lr_scale, bool) or not 0 < float(lr_scale) < float("inf"):
-        raise ValueError(f"model.encoder.lr_scale must be a positive number (the backbone's rate / the optimiser's), "
-                         f"got {lr_scale!r}")
-    value = decoder_lr_scale
-    if not isinstance(value, (int, float)) or isinstance(value, bool) or not 0 < float(value) < float("inf"):
-        raise ValueError(f"model.decoder_lr_scale must be a positive number (the decoder's last layer's rate / "
-                         f"the optimiser's), got {value!r}")
+    _check_rate_scale("model.encoder.lr_scale", encoder.get("lr_scale", 1.0), "the backbone's rate")
+    _check_rate_scale("model.decoder_lr_scale", decoder_lr_scale, "the decoder's last layer's rate")
     if train_contour not in TRAIN_CONTOUR_MODES:
         raise ValueError(f"model.train_contour must be one of {TRAIN_CONTOUR_MODES}, got {train_contour!r}")
     if loss_reduction not in ("sum", "mean"):
