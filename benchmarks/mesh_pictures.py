@@ -61,7 +61,6 @@ def main(argv: list[str] | None = None) -> int:
     from cariface.eval.mesh3d import align_to_reference
     from cariface.eval.plots import draw_prediction
     from cariface.eval.real_mesh import MeshScorer, reference_folder, reference_key, resolve_folder
-    from cariface.inference.consistency import MeshConsistency
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("ckpt", type=Path)
@@ -85,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
         records = [r for r in records if stem(r) in set(args.names)]
     records = records[:6]
     raw = Predictor.from_checkpoint(args.ckpt, crop_scale=1.2, mesh_fit=None)
-    fitted = Predictor.from_checkpoint(args.ckpt, crop_scale=1.2, mesh_fit=MeshConsistency())
+    fitted = Predictor.from_checkpoint(args.ckpt, crop_scale=1.2, mesh_fit="fit")
     tiles, meshes = [[], []], []
     for r in records:
         rgb = read_image(r.image_path)

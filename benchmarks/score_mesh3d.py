@@ -51,7 +51,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="with the fit: write the fitted mesh's projections or the network's landmarks; "
                          "truth: fit to the hand-marked landmarks (a diagnosis, see the docstring)")
     ap.add_argument("--fit", nargs="*", default=[], metavar="KEY=VALUE",
-                    help="mesh fit settings (directions, regulariser, iterations, jacobian)")
+                    help="mesh fit settings (directions, regulariser, iterations, jacobian), over the "
+                         "checkpoint's model.predict_mesh_fit")
     args = ap.parse_args(argv)
     if args.fit_landmarks == "truth" and args.mesh_fit != "fit":
         raise SystemExit("--fit-landmarks truth is a diagnosis of the fit: it needs --mesh-fit fit")
@@ -68,9 +69,13 @@ def main(argv: list[str] | None = None) -> int:
         kw["mesh_fit"] = None
     else:
         from cariface.inference.consistency import MeshConsistency
+        from cariface.model.checkpoint import load_checkpoint
+        from cariface.model.input_spec import recommended_fit
 
-        settings = {k: (v if k == "jacobian" else float(v) if k == "regulariser" else int(v))
-                    for k, v in (kv.split("=", 1) for kv in args.fit)}
+        # the checkpoint's recommended settings (model.predict_mesh_fit), then --fit on top
+        settings = {**recommended_fit(load_checkpoint(args.ckpt)["hyper_parameters"]),
+                    **{k: (v if k == "jacobian" else float(v) if k == "regulariser" else int(v))
+                       for k, v in (kv.split("=", 1) for kv in args.fit)}}
         consistency = MeshConsistency(landmarks="mesh" if args.fit_landmarks == "truth" else args.fit_landmarks,
                                       **settings)
         # the truth diagnosis fits after the prediction, to the labels (fit_to_truth below)

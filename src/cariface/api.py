@@ -94,16 +94,20 @@ class Predictor:
             by its ``mesh_source`` attribute ("fit" for the default step).
         recommended: the checkpoint's ``model.predict_refine`` (None: a wrapping module's own
             hyper-parameters', or no refinement).
+        fit_settings: the settings of ``mesh_fit="fit"``: the checkpoint's ``model.predict_mesh_fit``
+            (None: a wrapping module's own hyper-parameters', or the step's defaults).
     """
 
     def __init__(self, model, spec: InputSpec | None = None, detector=None, refine_passes: int | None = None,
                  device: str | torch.device = "cpu", checkpoint: str | None = None, crop_scale: float | None = None,
                  refine_context: float | str | None = "checkpoint", refine_tol: float | str | None = "checkpoint",
                  network_batch: int | str | None = "auto", mesh_fit: MeshFit | str | None = "fit",
-                 recommended: dict | None = None):
+                 recommended: dict | None = None, fit_settings: dict | None = None):
         net = getattr(model, "net", model)  # a CariFaceModule holds its network as .net
         if recommended is None and hasattr(model, "hparams"):
             recommended = dict(model.hparams).get("predict_refine")
+        if fit_settings is None and hasattr(model, "hparams"):
+            fit_settings = dict(model.hparams).get("predict_mesh_fit")
         self.device = torch.device(device)
         self.network_batch = faces_per_pass(network_batch, self.device)
         self.model = net.to(self.device).eval()
@@ -122,7 +126,7 @@ class Predictor:
         chosen = check_refine({"passes": refine_passes, "context": refine_context, "tol": refine_tol}, "refine_")
         self.refine_passes, self.refine_context = chosen["passes"], chosen["context"]
         self.refine_tol = chosen["tol"]
-        mesh_fit = resolve_mesh_fit(mesh_fit, self.model)
+        mesh_fit = resolve_mesh_fit(mesh_fit, self.model, fit_settings)
         self.mesh_fit = mesh_fit
         self.mesh_source = (MESH_SOURCE_NETWORK if mesh_fit is None
                             else str(getattr(mesh_fit, "mesh_source", "mesh_fit")))
@@ -141,6 +145,7 @@ class Predictor:
         ckpt = load_checkpoint(path)
         net = network_from_checkpoint(ckpt, f"checkpoint {path}", device)
         kwargs.setdefault("recommended", dict(ckpt["hyper_parameters"]).get("predict_refine"))
+        kwargs.setdefault("fit_settings", dict(ckpt["hyper_parameters"]).get("predict_mesh_fit"))
         return cls(net, spec=InputSpec.from_checkpoint(ckpt), device=device, checkpoint=str(path), **kwargs)
 
     # ------------------------------------------------------------------ steps

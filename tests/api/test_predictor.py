@@ -405,3 +405,39 @@ def test_by_default_the_written_landmarks_are_the_written_meshs_projections(head
         assert json.loads(files[".json"].read_text())["mesh_source"] == "fit"
     with pytest.raises(ValueError, match="mesh_fit"):
         Predictor.from_checkpoint(head_ckpt, mesh_fit="nearest")
+
+
+def test_checkpoint_recommends_the_mesh_fit_settings(head_ckpt, tmp_path):
+    """model.predict_mesh_fit travels in the checkpoint: its fit weighs the prior as told (a weaker prior
+    follows the head's points more closely), explicit steps win, and bad settings are refused by name."""
+    from cariface import Predictor
+    from cariface.inference.consistency import MeshConsistency
+    from cariface.model.input_spec import check_fit_settings, recommended_fit
+
+    from .conftest import tiny_checkpoint
+
+    weak = tiny_checkpoint(tmp_path / "weak.ckpt", image_size=32, steps=6,
+                           landmark_head={"enabled": True, "points": "inner", "width": 8}, eval_flip=True,
+                           predict_mesh_fit={"regulariser": 0.01})
+    rec = Predictor.from_checkpoint(weak)
+    assert rec.mesh_fit.settings == {"regulariser": 0.01}
+    assert Predictor.from_checkpoint(head_ckpt).mesh_fit.settings == {}
+    images = [face_picture(seed=s) for s in range(3)]
+    boxes = [(20, 10, 100, 80), (25, 15, 95, 75), (10, 5, 110, 85)]
+    head = Predictor.from_checkpoint(weak, mesh_fit="network").predict_batch(images, boxes)
+    strong = Predictor.from_checkpoint(weak, mesh_fit=MeshConsistency(regulariser=1e6)).predict_batch(images, boxes)
+    fitted = rec.predict_batch(images, boxes)
+    off = lambda ps: np.mean([np.linalg.norm(p.landmarks - h.landmarks, axis=1).mean()  # noqa: E731
+                              for p, h in zip(ps, head)])
+    assert off(fitted) < off(strong)
+    for f in fitted:  # whatever the prior, the files agree
+        assert np.linalg.norm(f.landmarks - f.vertices_image[f.landmark_ids, :2], axis=1).mean() < 1e-3
+    assert recommended_fit({}) == {} and recommended_fit({"predict_mesh_fit": {"iterations": 3.0}}) == {"iterations": 3}
+    for bad, match in (({"regulariser": -1}, "regulariser"), ({"regulariser": float("nan")}, "regulariser"),
+                       ({"iterations": 0}, "iterations"), ({"directions": 2.5}, "directions"),
+                       ({"jacobian": "end"}, "jacobian"), ({"silhouette": 1}, "silhouette"),
+                       ({"lambda": 1.0}, "unknown")):
+        with pytest.raises(ValueError, match=match):
+            check_fit_settings(bad)
+    with pytest.raises(ValueError, match="predict_mesh_fit"):
+        tiny_checkpoint(tmp_path / "bad.ckpt", steps=1, predict_mesh_fit={"regulariser": -1.0})

@@ -192,15 +192,18 @@ def predict_meshes(model, images, batch_size: int = 16, mesh_fit="fit") -> tuple
             inference call (the path of validation and Predictor) gives the meshes.
         images: (N, 3, S, S) normalised crops (torch).
         batch_size: crops per forward pass.
-        mesh_fit: the Predictor's mesh consistency step ("fit", the default, or "network" / None
-            for the raw network mesh; :func:`cariface.inference.consistency.resolve_mesh_fit`).
+        mesh_fit: the Predictor's mesh consistency step ("fit", the default, with the settings of
+            the module's ``predict_mesh_fit`` when it has one, or "network" / None for the raw
+            network mesh; :func:`cariface.inference.consistency.resolve_mesh_fit`).
     Returns:
         ((N, V, 3) float64 vertices, template units, canonical frame (pose removed);
         (N, 68) int64 landmark vertex ids, the contour from the model's label-free rule or the fit's).
     """
     net = _network(model)
     device = next(model.parameters()).device
-    step = resolve_mesh_fit(mesh_fit, net) if net is not None else None
+    # the fit settings the recipe recommends (model.predict_mesh_fit), as the Predictor reads them
+    settings = dict(getattr(model, "hparams", None) or {}).get("predict_mesh_fit")
+    step = resolve_mesh_fit(mesh_fit, net, settings) if net is not None else None
     verts, ids = [], []
     with torch.no_grad():
         for i in range(0, len(images), batch_size):

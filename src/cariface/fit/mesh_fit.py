@@ -46,18 +46,11 @@ from cariface.geometry.camera import project
 from cariface.geometry.deformation import sym_to_matrix
 from cariface.geometry.landmarks import NUM_CONTOUR, NUM_LANDMARKS
 from cariface.geometry.rotation import exp_so3, left_jacobian_matrix
+from cariface.model.input_spec import JACOBIANS, MESH_FIT_DEFAULTS
 from cariface.model.silhouette import update_landmark_ids
 from cariface.utils.levenberg_marquardt import marquardt_steps
 
-__all__ = ["MESH_FIT_DEFAULTS", "MeshFit", "MeshFitResult", "decoder_directions"]
-
-MESH_FIT_DEFAULTS = {"directions": 40, "regulariser": 1000.0, "iterations": 5, "silhouette": True,
-                     "jacobian": "template"}
-"""Settings of the step: shape directions P, ``lambda`` (chosen on a synthetic validation split,
-``benchmarks/mesh_fit_synthetic.py``; docs/predict.md), LM iterations, contour re-assignment, and
-where the chord Jacobian is taken: "template" (at the identity DR, once per network) or "start"
-(at each face's own DR, one product per face)."""
-JACOBIANS = ("template", "start")
+__all__ = ["JACOBIANS", "MESH_FIT_DEFAULTS", "MeshFit", "MeshFitResult", "decoder_directions"]
 
 
 @dataclass

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 
 import torch
 
+from cariface.model.input_spec import MESH_FIT_DEFAULTS, check_fit_settings
 from cariface.model.net_output import NetOutput
 
 if TYPE_CHECKING:
@@ -36,18 +37,22 @@ def fits_meshes(network) -> bool:
     return isinstance(getattr(getattr(network, "decoder", None), "last", None), torch.nn.Linear)
 
 
-def resolve_mesh_fit(value, network):
+def resolve_mesh_fit(value, network, settings: dict | None = None):
     """``Predictor``'s ``mesh_fit`` argument -> None (the network's mesh) or a callable step.
 
-    "fit" is :class:`MeshConsistency` with its defaults where the network has a DR decoder
-    (:func:`fits_meshes`), else None; "network" and None are None; a callable is itself.
+    "fit" is :class:`MeshConsistency` where the network has a DR decoder (:func:`fits_meshes`),
+    with ``settings`` (the checkpoint's recommendation,
+    :func:`cariface.model.input_spec.recommended_fit`; None: the defaults), else None;
+    "network" and None are None; a callable is itself.
     """
     if value is None or callable(value):
         return value
     if value not in MESH_FIT_CHOICES:
         raise ValueError(f"mesh_fit must be one of {MESH_FIT_CHOICES}, None or a callable "
                          f"(network, crops, output) -> output, got {value!r}")
-    return MeshConsistency() if value == "fit" and fits_meshes(network) else None
+    if value != "fit" or not fits_meshes(network):
+        return None
+    return MeshConsistency(**check_fit_settings(settings, "mesh fit setting "))
 
 
 class MeshConsistency:
@@ -57,16 +62,12 @@ class MeshConsistency:
         landmarks: "mesh" (write the fitted mesh's projections: the files agree exactly) or
             "network" (keep the network's landmarks; the mesh is fitted to them).
         batch: faces per fit (the fit's cost grows with the batch only through its products).
-        **settings: :data:`cariface.fit.mesh_fit.MESH_FIT_DEFAULTS` overrides.
+        **settings: :data:`cariface.model.input_spec.MESH_FIT_DEFAULTS` overrides.
     """
 
     mesh_source = MESH_SOURCE_FIT
 
     def __init__(self, landmarks: str = "mesh", batch: int = 8, **settings):
-        # the fit reaches the geometry (roma, torch's compiler): as much start-up as torch itself, so
-        # it is imported when a step is made (after a network is loaded), not with cariface.api
-        from cariface.fit.mesh_fit import MESH_FIT_DEFAULTS
-
         if landmarks not in LANDMARK_CHOICES:
             raise ValueError(f"mesh consistency landmarks must be one of {LANDMARK_CHOICES}, got {landmarks!r}")
         unknown = set(settings) - set(MESH_FIT_DEFAULTS)
@@ -80,7 +81,9 @@ class MeshConsistency:
 
     def fit_for(self, network) -> MeshFit:
         """The (cached) :class:`MeshFit` of ``network``."""
-        from cariface.fit.mesh_fit import MeshFit  # see __init__
+        # the fit reaches the geometry (roma, torch's compiler): as much start-up as torch itself, so
+        # it is imported when a step first runs (after a network is loaded), not with cariface.api
+        from cariface.fit.mesh_fit import MeshFit
 
         fit = self._fits.get(network)
         if fit is None:

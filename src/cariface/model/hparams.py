@@ -13,7 +13,7 @@ from __future__ import annotations
 import sys
 from typing import Any
 
-from cariface.model.input_spec import check_refine
+from cariface.model.input_spec import check_fit_settings, check_refine
 from cariface.model.landmark_head import HEAD_POINTS
 from cariface.model.lr_schedule import check_lr_schedule
 
@@ -68,15 +68,16 @@ def _check_rate_scale(name: str, value: Any, what: str) -> None:
 def module_hparams(template, image_size, encoder, shape_dim, decoder_hidden, pca_init, pca, silhouette_update,
                    eval_contour, train_contour, decoder_lr_scale, lambda_ver, lambda_lan, loss_reduction, optimizer,
                    solver_backend, box_fill, test_keep_images, landmark_head, eval_flip, lr_schedule,
-                   predict_refine) -> dict:
+                   predict_refine, predict_mesh_fit=None) -> dict:
     """The checked, plain-typed hyper-parameters a module stores (the arguments of ``CariFaceModule``).
 
     Raises:
         ValueError: naming the setting (``model.encoder.lr_scale``, ``model.decoder_lr_scale``,
             ``model.eval_contour``, ``model.train_contour``,
             ``model.landmark_head.*``, ``model.loss_reduction``, ``model.lr_schedule.*``,
-            ``model.predict_refine.*``) that is out of range.
+            ``model.predict_refine.*``, ``model.predict_mesh_fit.*``) that is out of range.
     """
+
     encoder = plain(encoder) or {"arch": "resnet34", "weights": None}
     _check_rate_scale("model.encoder.lr_scale", encoder.get("lr_scale", 1.0), "the backbone's rate")
     _check_rate_scale("model.decoder_lr_scale", decoder_lr_scale, "the decoder's last layer's rate")
@@ -107,6 +108,7 @@ def module_hparams(template, image_size, encoder, shape_dim, decoder_hidden, pca
         "landmark_head": check_head(landmark_head),
         "lr_schedule": check_lr_schedule(plain(lr_schedule)),
         "predict_refine": check_refine(plain(predict_refine)),
+        "predict_mesh_fit": check_fit_settings(plain(predict_mesh_fit)),
     }
 
 

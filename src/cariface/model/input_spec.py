@@ -140,3 +140,53 @@ def check_refine(refine: dict | None, prefix: str = "model.predict_refine.") -> 
 def recommended_refine(hparams) -> dict:
     """``model.predict_refine`` of a module's hyper-parameters; no refinement for older checkpoints."""
     return check_refine(dict(hparams).get("predict_refine"))
+
+
+MESH_FIT_DEFAULTS = {"directions": 40, "regulariser": 1000.0, "iterations": 5, "silhouette": True,
+                     "jacobian": "template"}
+"""Settings of the mesh consistency step (:class:`cariface.fit.mesh_fit.MeshFit`): shape directions
+P, ``lambda`` (chosen on a synthetic validation split, ``benchmarks/mesh_fit_synthetic.py``;
+docs/predict.md), LM iterations, contour re-assignment, and where the chord Jacobian is taken:
+"template" (at the identity DR, once per network) or "start" (at each face's own DR, one product
+per face). Kept here, beside the refinement, because a recipe may recommend overrides of them
+(``model.predict_mesh_fit``) that travel in its checkpoint."""
+JACOBIANS = ("template", "start")
+
+
+def check_fit_settings(settings: dict | None, prefix: str = "model.predict_mesh_fit.") -> dict:
+    """Overrides of :data:`MESH_FIT_DEFAULTS`, checked: a recipe's recommendation or a step's own.
+
+    ``prefix`` goes before each key in the error messages. Unknown keys, a regulariser < 0,
+    iterations or directions < 1 and a jacobian other than "template" / "start" are errors.
+    Returns a plain dict of the given keys only.
+    """
+    d = dict(settings or {})
+    unknown = set(d) - set(MESH_FIT_DEFAULTS)
+    if unknown:
+        raise ValueError(f"unknown {prefix.rstrip('._')} settings {sorted(unknown)}; known: {sorted(MESH_FIT_DEFAULTS)}")
+    out: dict = {}
+    for key, value in d.items():
+        number = isinstance(value, (int, float)) and not isinstance(value, bool)
+        if key == "regulariser":
+            if not (number and 0 <= float(value) < float("inf")):
+                raise ValueError(f"{prefix}regulariser must be a number >= 0, got {value!r}")
+            out[key] = float(value)
+        elif key in ("iterations", "directions"):
+            if not (number and float(value).is_integer() and value >= 1):
+                raise ValueError(f"{prefix}{key} must be an integer >= 1, got {value!r}")
+            out[key] = int(value)
+        elif key == "silhouette":
+            if not isinstance(value, bool):
+                raise ValueError(f"{prefix}silhouette must be true or false, got {value!r}")
+            out[key] = value
+        else:  # jacobian
+            if value not in JACOBIANS:
+                raise ValueError(f"{prefix}jacobian must be one of {JACOBIANS}, got {value!r}")
+            out[key] = str(value)
+    return out
+
+
+def recommended_fit(hparams) -> dict:
+    """``model.predict_mesh_fit`` of a module's (or checkpoint's) hyper-parameters; {} (the defaults)
+    for older checkpoints."""
+    return check_fit_settings(dict(hparams or {}).get("predict_mesh_fit"))

@@ -85,6 +85,10 @@ class CariFaceModule(L.LightningModule):
             (``{"passes": int, "context": None | float, "tol": None | float}``,
             :func:`cariface.model.input_spec.check_refine`); stored only, for the Predictor and
             the real-transfer sweep after testing.
+        predict_mesh_fit: the mesh consistency step's settings the recipe recommends to the
+            Predictor (:data:`cariface.model.input_spec.MESH_FIT_DEFAULTS` overrides, e.g.
+            ``{"regulariser": 100.0}``; {} for the defaults); stored only, for the Predictor and
+            the real-mesh scores.
         landmark_head: the 2D heat-map head (:mod:`cariface.model.landmark_head`, a sim-to-real
             switch, off by default): ``enabled``, ``weight`` (of its loss, mean distance in crop
             sides, beside E_ver and E_lan), ``points`` ("inner": it gives points 17-67 and the
@@ -119,13 +123,15 @@ class CariFaceModule(L.LightningModule):
         eval_flip: bool = False,
         lr_schedule: dict | None = None,
         predict_refine: dict | None = None,
+        predict_mesh_fit: dict | None = None,
         template_obj: Any = None,
     ):
         super().__init__()
         self.save_hyperparameters(module_hparams(
             template, image_size, encoder, shape_dim, decoder_hidden, pca_init, pca, silhouette_update,
             eval_contour, train_contour, decoder_lr_scale, lambda_ver, lambda_lan, loss_reduction, optimizer,
-            solver_backend, box_fill, test_keep_images, landmark_head, eval_flip, lr_schedule, predict_refine))
+            solver_backend, box_fill, test_keep_images, landmark_head, eval_flip, lr_schedule, predict_refine,
+            predict_mesh_fit))
         if template_obj is None and str(template) in ("None", "dataset", ""):
             raise ValueError(
                 f"template {template!r} names no mesh and no Template was given (the data module has none); "

@@ -1,8 +1,10 @@
 # @package _global_
 # The synthetic-only recipe for real caricatures at a 2-hour budget on a 2-core CPU: demo's world
 # (data=sim2real) and network at 12,000 samples and 6,500 steps, the landmark head's own contour,
-# context masks on half the crops, and refinement passes until the crop settles recommended to
-# the Predictor. The real dev set is logged as real/* at every validation (callbacks.real_transfer).
+# context masks on half the crops; recommended to the Predictor: refinement passes until the crop
+# settles, and a weaker prior for the mesh consistency step than the default (chosen on this
+# recipe's synthetic validation split, docs/predict.md). The real dev set is logged as real/* at
+# every validation (callbacks.real_transfer).
 #   python -m cariface.train +experiment=transfer      Figures and the runs behind each setting: docs/sim2real.md
 defaults:
   - override /data: sim2real
@@ -30,6 +32,8 @@ model:
     passes: 6
     context: 1.0
     tol: 0.01
+  predict_mesh_fit:
+    regulariser: 100.0
   pca:
     max_meshes: 1000
   optimizer:

@@ -40,6 +40,8 @@ predict_refine:            # what the recipe recommends to the Predictor (stored
   passes: 0                # refine_passes / refine_context override it): re-crops from the predicted landmarks,
   context: null            # and the kept square / their box in those passes (null: no mask). docs/predict.md
   tol: null                # stop an image's refinement once its crop moves by less than this (null: all passes)
+predict_mesh_fit: {}       # the mesh consistency step's settings the recipe recommends to the Predictor (stored in
+                           # the checkpoint; {}: cariface.fit.mesh_fit.MESH_FIT_DEFAULTS), e.g. {regulariser: 100.0}
 landmark_head:             # 2D heat-map head on the encoder's stride-8/16 maps (cariface.model.landmark_head;
   enabled: false           # a sim-to-real switch, not the paper's): soft-argmax landmarks trained on the 2D labels
   weight: 1.0              # of its loss (mean distance / crop side) beside E_ver and E_lan
