@@ -1,6 +1,7 @@
 """The mesh consistency step on a synthetic validation or test split, where the true meshes are known.
 
     python benchmarks/mesh_fit_synthetic.py RUN_DIR [CKPT] [--regularisers 0.1 100 1000] [--split val|test]
+        [--fit directions=P jacobian=template|start iterations=N]
 
 RUN_DIR is a ``cariface.train`` run folder (its ``.hydra/config.yaml`` names the data; CKPT
 defaults to its best or last checkpoint). For the network's own mesh and for the step at
@@ -41,7 +42,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--limit", type=int, default=None, help="at most this many images")
     ap.add_argument("--split", choices=("val", "test"), default="val",
                     help="val (where a setting is chosen) or test (where it is reported)")
+    ap.add_argument("--fit", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="other mesh fit settings for every fit row (directions, iterations, jacobian)")
     args = ap.parse_args(argv)
+    other = {k: (v if k == "jacobian" else int(v)) for k, v in (kv.split("=", 1) for kv in args.fit)}
     ckpt = args.ckpt
     if ckpt is None:
         found = sorted((args.run / "checkpoints").glob("best*.ckpt")) or [args.run / "checkpoints" / "last.ckpt"]
@@ -53,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     dm.prepare_data()
     dm.setup("fit" if args.split == "val" else "test")
     loader = dm.val_dataloader() if args.split == "val" else dm.test_dataloader()
-    steps = {"network": None, **{f"fit, lambda {r:g}": MeshConsistency(regulariser=r) for r in args.regularisers}}
+    steps = {"network": None, **{f"fit, lambda {r:g}": MeshConsistency(regulariser=r, **other) for r in args.regularisers}}
     rows = {k: {"written": [], "projected": [], "rmse": []} for k in steps}
     gts, seen = [], 0
     with torch.no_grad():
