@@ -46,6 +46,7 @@ def _pictures(n: int, rng: np.random.Generator):
 def main(argv: list[str] | None = None) -> int:
     from cariface.api import Predictor
     from cariface.inference.consistency import MeshConsistency
+    from cariface.model.input_spec import parse_fit_settings
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ckpt", type=Path, default=None)
@@ -55,9 +56,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fit", nargs="*", default=[], metavar="KEY=VALUE", help="mesh fit settings")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
-    settings = {k: (v if k == "jacobian" else float(v) if k == "regulariser" else int(v))
-                for k, v in (kv.split("=", 1) for kv in args.fit)}
-    step = MeshConsistency(**settings)
+    step = MeshConsistency(**parse_fit_settings(args.fit))
     if args.ckpt is not None:
         off = Predictor.from_checkpoint(args.ckpt, refine_passes=0, mesh_fit=None)
         what = str(args.ckpt)

@@ -27,6 +27,7 @@ from cariface.eval.metrics import landmark_errors
 from cariface.geometry.camera import project
 from cariface.inference.consistency import MeshConsistency
 from cariface.model.checkpoint import load_network
+from cariface.model.input_spec import parse_fit_settings
 
 
 def _similarity_rmse(a: np.ndarray, b: np.ndarray) -> float:
@@ -45,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fit", nargs="*", default=[], metavar="KEY=VALUE",
                     help="other mesh fit settings for every fit row (directions, iterations, jacobian)")
     args = ap.parse_args(argv)
-    other = {k: (v if k == "jacobian" else int(v)) for k, v in (kv.split("=", 1) for kv in args.fit)}
+    other = parse_fit_settings(args.fit)
     ckpt = args.ckpt
     if ckpt is None:
         found = sorted((args.run / "checkpoints").glob("best*.ckpt")) or [args.run / "checkpoints" / "last.ckpt"]

@@ -70,12 +70,11 @@ def main(argv: list[str] | None = None) -> int:
     else:
         from cariface.inference.consistency import MeshConsistency
         from cariface.model.checkpoint import load_checkpoint
-        from cariface.model.input_spec import recommended_fit
+        from cariface.model.input_spec import parse_fit_settings, recommended_fit
 
         # the checkpoint's recommended settings (model.predict_mesh_fit), then --fit on top
         settings = {**recommended_fit(load_checkpoint(args.ckpt)["hyper_parameters"]),
-                    **{k: (v if k == "jacobian" else float(v) if k == "regulariser" else int(v))
-                       for k, v in (kv.split("=", 1) for kv in args.fit)}}
+                    **parse_fit_settings(args.fit)}
         consistency = MeshConsistency(landmarks="mesh" if args.fit_landmarks == "truth" else args.fit_landmarks,
                                       **settings)
         # the truth diagnosis fits after the prediction, to the labels (fit_to_truth below)

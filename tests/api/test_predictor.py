@@ -412,7 +412,7 @@ def test_checkpoint_recommends_the_mesh_fit_settings(head_ckpt, tmp_path):
     follows the head's points more closely), explicit steps win, and bad settings are refused by name."""
     from cariface import Predictor
     from cariface.inference.consistency import MeshConsistency
-    from cariface.model.input_spec import check_fit_settings, recommended_fit
+    from cariface.model.input_spec import check_fit_settings, parse_fit_settings, recommended_fit
 
     from .conftest import tiny_checkpoint
 
@@ -441,3 +441,13 @@ def test_checkpoint_recommends_the_mesh_fit_settings(head_ckpt, tmp_path):
             check_fit_settings(bad)
     with pytest.raises(ValueError, match="predict_mesh_fit"):
         tiny_checkpoint(tmp_path / "bad.ckpt", steps=1, predict_mesh_fit={"regulariser": -1.0})
+    # the benchmarks' KEY=VALUE words, typed as the defaults and checked the same way
+    assert parse_fit_settings(["regulariser=100", "directions=80", "silhouette=false", "jacobian=start"]) == {
+        "regulariser": 100.0, "directions": 80, "silhouette": False, "jacobian": "start"}
+    for bad, match in ((["regulariser"], "KEY=VALUE"), (["directions=many"], "not a int"),
+                       (["silhouette=maybe"], "not a bool"), (["regulariser=-2"], "regulariser"),
+                       (["lambda=1"], "unknown mesh fit settings")):
+        with pytest.raises(ValueError, match=match):
+            parse_fit_settings(bad)
+    with pytest.raises(ValueError, match="unknown mesh fit settings"):
+        MeshConsistency(lambda_=1.0)

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 
 import torch
 
-from cariface.model.input_spec import MESH_FIT_DEFAULTS, check_fit_settings
+from cariface.model.input_spec import check_fit_settings
 from cariface.model.net_output import NetOutput
 
 if TYPE_CHECKING:
@@ -52,7 +52,7 @@ def resolve_mesh_fit(value, network, settings: dict | None = None):
                          f"(network, crops, output) -> output, got {value!r}")
     if value != "fit" or not fits_meshes(network):
         return None
-    return MeshConsistency(**check_fit_settings(settings, "mesh fit setting "))
+    return MeshConsistency(**(settings or {}))
 
 
 class MeshConsistency:
@@ -70,12 +70,10 @@ class MeshConsistency:
     def __init__(self, landmarks: str = "mesh", batch: int = 8, **settings):
         if landmarks not in LANDMARK_CHOICES:
             raise ValueError(f"mesh consistency landmarks must be one of {LANDMARK_CHOICES}, got {landmarks!r}")
-        unknown = set(settings) - set(MESH_FIT_DEFAULTS)
-        if unknown:
-            raise ValueError(f"unknown mesh fit settings {sorted(unknown)}; known: {sorted(MESH_FIT_DEFAULTS)}")
         if int(batch) < 1:
             raise ValueError(f"mesh consistency batch must be >= 1, got {batch}")
-        self.landmarks, self.batch, self.settings = landmarks, int(batch), dict(settings)
+        self.landmarks, self.batch = landmarks, int(batch)
+        self.settings = check_fit_settings(settings, "mesh fit ")
         # one fit per network (its set-up solves for the landmark rows once)
         self._fits: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 

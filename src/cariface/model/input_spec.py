@@ -16,6 +16,7 @@ is not (docs/predict.md).
 
 from __future__ import annotations
 
+import numbers
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -163,10 +164,11 @@ def check_fit_settings(settings: dict | None, prefix: str = "model.predict_mesh_
     d = dict(settings or {})
     unknown = set(d) - set(MESH_FIT_DEFAULTS)
     if unknown:
-        raise ValueError(f"unknown {prefix.rstrip('._')} settings {sorted(unknown)}; known: {sorted(MESH_FIT_DEFAULTS)}")
+        raise ValueError(f"unknown {prefix.rstrip('._ ')} settings {sorted(unknown)}; "
+                         f"known: {sorted(MESH_FIT_DEFAULTS)}")
     out: dict = {}
     for key, value in d.items():
-        number = isinstance(value, (int, float)) and not isinstance(value, bool)
+        number = isinstance(value, numbers.Real) and not isinstance(value, bool)
         if key == "regulariser":
             if not (number and 0 <= float(value) < float("inf")):
                 raise ValueError(f"{prefix}regulariser must be a number >= 0, got {value!r}")
@@ -184,6 +186,25 @@ def check_fit_settings(settings: dict | None, prefix: str = "model.predict_mesh_
                 raise ValueError(f"{prefix}jacobian must be one of {JACOBIANS}, got {value!r}")
             out[key] = str(value)
     return out
+
+
+def parse_fit_settings(pairs) -> dict:
+    """``["regulariser=100", "jacobian=start"]`` (command-line ``KEY=VALUE`` words) -> checked settings.
+
+    Each value is read as the type of its default in :data:`MESH_FIT_DEFAULTS` (``true`` / ``false``
+    for ``silhouette``); :func:`check_fit_settings` then checks it. A word without ``=`` is an error.
+    """
+    out = {}
+    for word in pairs:
+        key, sep, text = str(word).partition("=")
+        if not sep:
+            raise ValueError(f"mesh fit setting {word!r} is not KEY=VALUE")
+        kind = type(MESH_FIT_DEFAULTS.get(key, ""))
+        try:
+            out[key] = {"true": True, "false": False}[text.lower()] if kind is bool else kind(text)
+        except (KeyError, ValueError):
+            raise ValueError(f"mesh fit setting {key}={text!r}: not a {kind.__name__}") from None
+    return check_fit_settings(out, "mesh fit ")
 
 
 def recommended_fit(hparams) -> dict:
