@@ -14,7 +14,9 @@ To start from the mean shape, the layer feeding the basis is scaled down
 (``start_scale``, 0.01) with a zero bias, so the first activations are small and
 the first predictions sit near the mean DR; training then grows them. When the PCA has fewer than 500 components, the remaining columns are
 small random values (std ``pad_std`` times the smallest used scale) so that they
-can still learn.
+can still learn. ``start_linear`` (``model.pca.start=linear``) instead starts the two
+layers before the basis as the identity on the first ``in_dim`` coefficients, so the
+decoder begins as DR-PCA's linear map.
 
 The flattening of a DR ``(V, 9)`` to ``(9V,)`` is row-major (vertex-major):
 index ``9 * v + c``, matching ``dr.reshape(B, -1)``.
@@ -35,6 +37,12 @@ SPARSE_MAX_BATCH = 4
 # Columns per block when a few faces share their active rows: one block of every active row
 # (about 120 rows x 2 KB for a trained decoder) stays in a 512 KB L2 cache while each face sums it.
 ROW_BLOCK = 512
+# start_linear's ReLU margin, in code units (standard deviations of the training DRs): a PCA
+# coefficient of a training shape is rarely below -4, so the start is linear for nearly all of them.
+LINEAR_START_MARGIN = 4.0
+START_SCALE = 0.01  # factor on the first weights that keeps the first shapes near the mean DR
+DECODER_STARTS = ("random", "linear")
+"""``model.pca.start``: how the layers before the PCA basis start (:meth:`ShapeDecoder.start_linear`)."""
 
 
 class ShapeDecoder(nn.Module):
@@ -91,7 +99,7 @@ class ShapeDecoder(nn.Module):
         explained_variance: np.ndarray | torch.Tensor,
         pad_std: float = 0.01,
         seed: int = 0,
-        start_scale: float = 0.01,
+        start_scale: float = START_SCALE,
     ) -> None:
         """Set the last layer to the (scaled) PCA basis.
 
@@ -132,6 +140,37 @@ class ShapeDecoder(nn.Module):
         prev = self.body[-1]
         prev.weight.mul_(start_scale)
         prev.bias.zero_()
+
+    @torch.no_grad()
+    def start_linear(self, margin: float = LINEAR_START_MARGIN) -> None:
+        """Make the body pass the code straight to the first ``in_dim`` PCA coefficients.
+
+        Called after :meth:`init_from_pca`. The first ``in_dim`` units of the first layer copy the
+        code with a bias of ``margin`` (so the ReLU passes every code value above ``-margin``), and
+        the layer feeding the basis takes them back with the identity and a bias of ``-margin``.
+        The decoder then starts as DR-PCA's linear map, ``mean + sum_k code_k sigma_k u_k`` for
+        the first ``in_dim`` components (a code unit is one standard deviation of the training
+        DRs), instead of a random ReLU layer that the encoder has to learn to invert. The other
+        units of the first layer keep their random start and reach the coefficients through
+        the small (``start_scale``) weights ``init_from_pca`` left; the coefficients past
+        ``in_dim`` start at zero. Everything stays trainable.
+
+        Raises:
+            ValueError: unless the body is two layers, each at least ``in_dim`` wide.
+        """
+        layers = [m for m in self.body if isinstance(m, nn.Linear)]
+        k = self.body[0].in_features
+        if len(layers) != 2 or min(m.out_features for m in layers) < k:
+            raise ValueError(f"model.pca.start=linear needs decoder_hidden of two sizes, each >= shape_dim = {k}; "
+                             f"got {[m.out_features for m in layers]}")
+        first, mid = layers
+        eye = torch.eye(k, dtype=first.weight.dtype)
+        first.weight[:k].copy_(eye)
+        first.bias[:k].fill_(float(margin))
+        mid.weight[:, :k].zero_()
+        mid.weight[:k, :k].copy_(eye)
+        mid.bias.zero_()
+        mid.bias[:k].fill_(-float(margin))
 
     def forward(self, code: torch.Tensor) -> torch.Tensor:
         """code (B, shape_dim) -> DR (B, V, 9) in the layout of :mod:`cariface.geometry`."""

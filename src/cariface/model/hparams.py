@@ -13,6 +13,7 @@ from __future__ import annotations
 import sys
 from typing import Any
 
+from cariface.model.decoder import DECODER_STARTS
 from cariface.model.input_spec import check_fit_settings, check_refine
 from cariface.model.landmark_head import HEAD_POINTS
 from cariface.model.lr_schedule import check_lr_schedule
@@ -59,6 +60,13 @@ def check_eval_contour(eval_contour: str) -> str:
     return str(eval_contour)
 
 
+def check_decoder_start(start: Any) -> str:
+    """``model.pca.start``, which must be one of :data:`cariface.model.decoder.DECODER_STARTS`."""
+    if start not in DECODER_STARTS:
+        raise ValueError(f"model.pca.start must be one of {DECODER_STARTS}, got {start!r}")
+    return str(start)
+
+
 def _check_rate_scale(name: str, value: Any, what: str) -> None:
     """ValueError naming ``name`` unless ``value`` is a finite positive number (a rate / the optimiser's)."""
     if not isinstance(value, (int, float)) or isinstance(value, bool) or not 0 < float(value) < float("inf"):
@@ -73,7 +81,7 @@ def module_hparams(template, image_size, encoder, shape_dim, decoder_hidden, pca
 
     Raises:
         ValueError: naming the setting (``model.encoder.lr_scale``, ``model.decoder_lr_scale``,
-            ``model.eval_contour``, ``model.train_contour``,
+            ``model.eval_contour``, ``model.train_contour``, ``model.pca.start``,
             ``model.landmark_head.*``, ``model.loss_reduction``, ``model.lr_schedule.*``,
             ``model.predict_refine.*``, ``model.predict_mesh_fit.*``) that is out of range.
     """
@@ -83,6 +91,7 @@ def module_hparams(template, image_size, encoder, shape_dim, decoder_hidden, pca
     _check_rate_scale("model.decoder_lr_scale", decoder_lr_scale, "the decoder's last layer's rate")
     if train_contour not in TRAIN_CONTOUR_MODES:
         raise ValueError(f"model.train_contour must be one of {TRAIN_CONTOUR_MODES}, got {train_contour!r}")
+    check_decoder_start((plain(pca) or {}).get("start", "random"))
     if loss_reduction not in ("sum", "mean"):
         raise ValueError(f"model.loss_reduction must be 'sum' or 'mean', got {loss_reduction!r}")
     return {

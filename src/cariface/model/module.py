@@ -33,7 +33,8 @@ from cariface.eval.metrics import LANDMARK_KEYS, landmark_errors, vertex_rmse
 from cariface.geometry.camera import project
 from cariface.geometry.template import template_to_tensors
 from cariface.model.checkpoint import MODULE_KEY, NETWORK_KEY, TEMPLATE_KEY, class_name, upgrade_state_dict
-from cariface.model.hparams import module_hparams, network_settings
+from cariface.model.decoder import START_SCALE, ShapeDecoder
+from cariface.model.hparams import check_decoder_start, module_hparams, network_settings
 from cariface.model.input_spec import INPUT_KEY, InputSpec
 from cariface.model.landmark_head import head_loss
 from cariface.model.losses import landmark_loss, vertex_loss
@@ -61,7 +62,8 @@ class CariFaceModule(L.LightningModule):
         pca_init: initialise the decoder's last layer from the training set's
             DR PCA when fitting starts from scratch (:meth:`on_fit_start`).
         pca: settings of that PCA: ``num_components`` (default: the decoder's basis
-            size), ``max_meshes``, ``source`` ("encoded" | "fitted"), ``cache_dir``.
+            size), ``max_meshes``, ``source`` ("encoded" | "fitted"), ``cache_dir``, and
+            ``start`` ("random" | "linear", :meth:`init_decoder_from_pca`).
         silhouette_update: re-choose contour landmark vertices every step.
         eval_contour: how validation, test, ``evaluate`` and the Predictor choose the
             17 contour vertices, without labels: "visibility" (the label-free
@@ -160,9 +162,19 @@ class CariFaceModule(L.LightningModule):
 
     # ---------------------------------------------------------- PCA start
     @torch.no_grad()
-    def init_decoder_from_pca(self, mean, components, explained_variance) -> None:
-        """Put the DR PCA (mean (9V,), components (k,9V), explained_variance (k,)) into the decoder's last layer."""
+    def init_decoder_from_pca(self, mean, components, explained_variance, start: str = "random") -> None:
+        """Put the DR PCA (mean (9V,), components (k,9V), explained_variance (k,)) into the decoder's last layer.
+
+        ``start`` (``model.pca.start``): "random" leaves the layers before the basis at their random
+        start, scaled down so the first shapes sit at the mean; "linear" makes them pass the code
+        to the first ``shape_dim`` PCA coefficients (:meth:`ShapeDecoder.start_linear`), so the
+        network starts as DR-PCA's, and scales the encoder head's shape rows down instead.
+        """
+        start = check_decoder_start(start)
         self.net.decoder.init_from_pca(mean, components, explained_variance)
+        if start == "linear" and isinstance(self.net.decoder, ShapeDecoder):  # a fixed basis has no layers to start
+            self.net.decoder.start_linear()
+            self.net.scale_shape_head(START_SCALE)
 
     def init_decoder_from_training_pca(self, datamodule) -> bool:
         """The decoder's last layer from the DR PCA of ``datamodule``'s training meshes (``hparams.pca``).
@@ -180,13 +192,15 @@ class CariFaceModule(L.LightningModule):
             log.warning("model.pca_init=true but no training meshes (%s); default initialisation kept", why)
             return False
         size = self.net.decoder.basis_size
+        start = settings.pop("start", "random")
         k = min(int(settings.pop("num_components", size)), size)
         pca = load_or_build_pca(items, self.template, n_components=k, source=settings.pop("source", "encoded"),
                                 cache_dir=settings.pop("cache_dir", None), dm=self.net.deformation)
         if settings:
             raise ValueError(f"unknown model.pca settings {sorted(settings)}")
-        self.init_decoder_from_pca(pca.mean, pca.components, pca.explained_variance)
-        log.info("decoder initialised from a DR PCA of %d meshes (%d components)", len(items), pca.n_components)
+        self.init_decoder_from_pca(pca.mean, pca.components, pca.explained_variance, start)
+        log.info("decoder initialised from a DR PCA of %d meshes (%d components, %s start)", len(items),
+                 pca.n_components, start)
         return True
 
     def on_fit_start(self) -> None:

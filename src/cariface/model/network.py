@@ -99,6 +99,16 @@ class CariFaceNet(nn.Module):
         self.register_buffer("contour_candidates", cand, persistent=False)
         self.register_buffer("faces", torch.as_tensor(np.asarray(template.faces), dtype=torch.long), persistent=False)
 
+    @torch.no_grad()
+    def scale_shape_head(self, factor: float = 0.01) -> None:
+        """Multiply the encoder head's ``shape_dim`` shape rows by ``factor`` and zero their bias, so
+        the first codes are small and the first shapes sit at the decoder's mean (a start for
+        decoders that pass the code straight to PCA coefficients: the fixed-basis rows, and
+        ``model.pca.start=linear``)."""
+        k = self.shape_dim
+        self.encoder.head.weight[:k].mul_(float(factor))
+        self.encoder.head.bias[:k].zero_()
+
     # ------------------------------------------------------------ the stages
     def encode(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         """image (B,3,S,S) normalised -> (code (B, shape_dim + 6), head landmarks (B,68,2) crop px or None)."""

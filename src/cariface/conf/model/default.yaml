@@ -15,6 +15,8 @@ pca:                       # settings of that PCA (cariface.space.pca.load_or_bu
   max_meshes: 1000         # at most this many training meshes (evenly spread) enter the PCA
   source: encoded          # encoded: DR of each mesh | fitted: DR of its Eq. 5 fit (the paper)
   cache_dir: null          # null: DATASET/cache, or $CARIFACE_CACHE/pca for in-memory meshes
+  start: random            # random: the layers before the basis start random, scaled down | linear: they pass the
+                           # code to the first shape_dim coefficients, so the decoder starts as DR-PCA's map
 silhouette_update: true   # re-choose the 17 contour vertices at every step: in training as train_contour says, else as eval_contour
 eval_contour: visibility   # validation/test/evaluate/Predictor, no labels: visibility (label-free rule) | fixed (template ids)
 train_contour: label       # the contour vertices E_lan trains: label (the paper's update) | eval (eval_contour's

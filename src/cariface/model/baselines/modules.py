@@ -60,8 +60,9 @@ def training_landmarks(datamodule, max_items: int | None = None) -> np.ndarray:
 
 def _check_settings(settings: dict, allowed: tuple[str, ...]) -> dict:
     settings = dict(settings or {})
-    # DR-PCA settings that mean nothing for a vertex / landmark basis are accepted and ignored
-    unknown = sorted(set(settings) - set(allowed) - {"source", "cache_dir"})
+    # DR-PCA settings that mean nothing for a vertex / landmark basis, and the trained decoder's
+    # start, which a fixed basis has no layers for, are accepted and ignored
+    unknown = sorted(set(settings) - set(allowed) - {"source", "cache_dir", "start"})
     if unknown:
         raise ValueError(f"unknown model.pca settings {unknown}")
     return settings

@@ -41,13 +41,6 @@ from cariface.model.pose import PoseHead
 __all__ = ["FixedDRPCANet", "LandmarkPCANet", "VertexPCANet"]
 
 
-def _scale_shape_head(net: CariFaceNet, start_scale: float) -> None:
-    with torch.no_grad():
-        k = net.shape_dim
-        net.encoder.head.weight[:k].mul_(float(start_scale))
-        net.encoder.head.bias[:k].zero_()
-
-
 class FixedDRPCANet(CariFaceNet):
     """DR-PCA: the decoder is a fixed linear map onto the first ``shape_dim`` DR PCA components.
 
@@ -61,7 +54,7 @@ class FixedDRPCANet(CariFaceNet):
         ident = torch.zeros(V, 9)
         ident[:, [3, 6, 8]] = 1.0
         self.decoder = LinearBasis(self.shape_dim, (V, 9), ident)
-        _scale_shape_head(self, start_scale)
+        self.scale_shape_head(start_scale)
 
 
 class VertexPCANet(CariFaceNet):
@@ -76,7 +69,7 @@ class VertexPCANet(CariFaceNet):
         V = self.template.num_vertices
         tv = torch.as_tensor(np.asarray(self.template.vertices), dtype=torch.float32)
         self.decoder = LinearBasis(self.shape_dim, (V, 3), tv - tv.mean(0))
-        _scale_shape_head(self, start_scale)
+        self.scale_shape_head(start_scale)
 
     def decode_code(self, code: torch.Tensor) -> dict[str, torch.Tensor]:
         """code (B, shape_dim + 6) -> dict(vertices (B,V,3) centred template units, pose (B,6)); no ``dr``."""
@@ -109,7 +102,7 @@ class LandmarkPCANet(CariFaceNet):
         self.pose_head = PoseHead(self.image_size, *initial_pose(box, self.image_size, self.box_fill))
         self.register_buffer("landmark_ids", torch.arange(68), persistent=False)
         self.register_buffer("rotation_mask", torch.tensor([1.0, 0.0, 0.0, 1.0, 1.0, 1.0]), persistent=False)
-        _scale_shape_head(self, start_scale)
+        self.scale_shape_head(start_scale)
 
     def decode_code(self, code: torch.Tensor) -> dict[str, torch.Tensor]:
         """code -> dict(vertices (B,68,3) box units, z = 0; pose (B,6) with rotation about z only); no ``dr``."""
