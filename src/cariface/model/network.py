@@ -27,7 +27,7 @@ from cariface.geometry.deformation import DeformationModel
 from cariface.geometry.landmarks import CONTOUR, IBUG68_FLIP, NUM_CONTOUR, NUM_LANDMARKS
 from cariface.geometry.template import Template
 from cariface.model.chunks import faces_per_pass, infer_in_chunks
-from cariface.model.decoder import ShapeDecoder
+from cariface.model.decoder import START_SCALE, ShapeDecoder
 from cariface.model.encoder import Encoder
 from cariface.model.hparams import check_eval_contour, check_head, plain
 from cariface.model.landmark_head import LandmarkHead
@@ -100,7 +100,7 @@ class CariFaceNet(nn.Module):
         self.register_buffer("faces", torch.as_tensor(np.asarray(template.faces), dtype=torch.long), persistent=False)
 
     @torch.no_grad()
-    def scale_shape_head(self, factor: float = 0.01) -> None:
+    def scale_shape_head(self, factor: float = START_SCALE) -> None:
         """Multiply the encoder head's ``shape_dim`` shape rows by ``factor`` and zero their bias, so
         the first codes are small and the first shapes sit at the decoder's mean (a start for
         decoders that pass the code straight to PCA coefficients: the fixed-basis rows, and

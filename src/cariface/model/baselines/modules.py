@@ -24,6 +24,7 @@ from cariface.data.formats import read_vertices
 from cariface.eval.baselines import normalize_to_box
 from cariface.model.baselines.linear_basis import LinearBasis, pca_basis
 from cariface.model.baselines.networks import FixedDRPCANet, LandmarkPCANet, VertexPCANet
+from cariface.model.decoder import START_SCALE
 from cariface.model.losses import landmark_loss
 from cariface.model.module import CariFaceModule
 from cariface.space.pca import training_items
@@ -97,7 +98,7 @@ class LandmarksOnly:
 class _StartScaled(CariFaceModule):
     """A row whose network takes ``start_scale`` (factor on the encoder head's shape rows at initialisation)."""
 
-    def __init__(self, *args: Any, start_scale: float = 0.01, **kwargs: Any):
+    def __init__(self, *args: Any, start_scale: float = START_SCALE, **kwargs: Any):
         self._start_scale = float(start_scale)  # read by build_network inside CariFaceModule.__init__
         super().__init__(*args, **kwargs)
 

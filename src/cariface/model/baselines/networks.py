@@ -35,6 +35,7 @@ import torch
 from cariface.eval.baselines import frontal_landmarks, normalize_to_box
 from cariface.geometry.camera import initial_pose
 from cariface.model.baselines.linear_basis import LinearBasis
+from cariface.model.decoder import START_SCALE
 from cariface.model.network import CariFaceNet
 from cariface.model.pose import PoseHead
 
@@ -48,7 +49,7 @@ class FixedDRPCANet(CariFaceNet):
     shape rows at initialisation). ``decoder_hidden`` is ignored.
     """
 
-    def __init__(self, *args: Any, start_scale: float = 0.01, **kwargs: Any):
+    def __init__(self, *args: Any, start_scale: float = START_SCALE, **kwargs: Any):
         super().__init__(*args, **kwargs)
         V = self.template.num_vertices
         ident = torch.zeros(V, 9)
@@ -63,7 +64,7 @@ class VertexPCANet(CariFaceNet):
     Same arguments as :class:`CariFaceNet` plus ``start_scale``. ``decoder_hidden`` is ignored.
     """
 
-    def __init__(self, *args: Any, start_scale: float = 0.01, **kwargs: Any):
+    def __init__(self, *args: Any, start_scale: float = START_SCALE, **kwargs: Any):
         super().__init__(*args, **kwargs)
         self.landmark_head = None
         V = self.template.num_vertices
@@ -91,7 +92,7 @@ class LandmarkPCANet(CariFaceNet):
 
     gives_mesh = False  # its "vertices" are the 68 landmarks: nothing to score or fit as a face mesh
 
-    def __init__(self, *args: Any, start_scale: float = 0.01, **kwargs: Any):
+    def __init__(self, *args: Any, start_scale: float = START_SCALE, **kwargs: Any):
         kwargs["silhouette_update"] = False
         super().__init__(*args, **kwargs)
         self.landmark_head = None
