@@ -6,9 +6,12 @@
 RUN_DIR is a ``cariface.train`` run folder (its ``.hydra/config.yaml`` names the data; CKPT
 defaults to its best or last checkpoint). For the network's own mesh and for the step at
 each ``lambda``, prints the landmark NME (inter-ocular, percent) of the written landmarks
-and of the mesh's projected ones against the labels, and the vertex RMSE against the
-true mesh after a similarity (template units). This is how the step's regulariser is
-chosen without looking at real caricatures: the labels here only score.
+and of the mesh's projected ones against the labels, the vertex RMSE against the
+true mesh after a similarity (template units), and the real 3D score's twin: the 3D error of
+the inner landmarks after a similarity on them, in units of the true mesh's outer-eye-corner
+distance (percent; docs/metrics.md), with the template's mean shape scored the same way as the
+baseline of the ratio. This is how the step's settings are chosen without looking at real
+caricatures: the labels here only score.
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
-from cariface.eval.mesh3d import fit_similarity
+from cariface.eval.mesh3d import EYE_CORNERS, INNER, fit_similarity
 from cariface.eval.metrics import landmark_errors
 from cariface.geometry.camera import project
 from cariface.inference.consistency import MeshConsistency
@@ -33,6 +36,15 @@ from cariface.model.input_spec import parse_fit_settings
 def _similarity_rmse(a: np.ndarray, b: np.ndarray) -> float:
     """RMSE between (V, 3) meshes after the best similarity of ``a`` onto ``b`` (the 3D score's fit)."""
     return float(np.sqrt(((fit_similarity(a, b).apply(a) - b) ** 2).sum(1).mean()))
+
+
+def _inner_landmark_error(a: np.ndarray, b: np.ndarray, ids: np.ndarray) -> float:
+    """Mean 3D distance of the inner landmarks of (V, 3) mesh ``a`` from those of ``b`` after the
+    similarity fitted on them, over ``b``'s outer-eye-corner distance (the real score's lm3d)."""
+    inner = ids[INNER]
+    moved = fit_similarity(a[inner], b[inner]).apply(a[inner])
+    unit = np.linalg.norm(b[ids[EYE_CORNERS[0]]] - b[ids[EYE_CORNERS[1]]])
+    return float(np.linalg.norm(moved - b[inner], axis=1).mean() / unit)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -59,7 +71,10 @@ def main(argv: list[str] | None = None) -> int:
     dm.setup("fit" if args.split == "val" else "test")
     loader = dm.val_dataloader() if args.split == "val" else dm.test_dataloader()
     steps = {"network": None, **{f"fit, lambda {r:g}": MeshConsistency(regulariser=r, **other) for r in args.regularisers}}
-    rows = {k: {"written": [], "projected": [], "rmse": []} for k in steps}
+    rows = {k: {"written": [], "projected": [], "rmse": [], "lm3d": []} for k in steps}
+    mean_shape = np.asarray(net.template.vertices, dtype=np.float64)
+    ids = np.asarray(net.template.landmarks, dtype=np.int64)
+    baseline: list[float] = []
     gts, seen = [], 0
     with torch.no_grad():
         for batch in loader:
@@ -68,21 +83,28 @@ def main(argv: list[str] | None = None) -> int:
             x, gt, gv = batch["image"], batch["landmarks"].double().numpy(), batch["vertices"].double().numpy()
             seen += len(x)
             gts.append(gt)
+            baseline += [_inner_landmark_error(mean_shape, g, ids) for g in gv]
             out0 = net.infer(x)
             for key, step in steps.items():
                 out = out0 if step is None else step(net, x, out0)
                 proj = project(torch.gather(out.vertices, 1, out.landmark_ids[..., None].expand(-1, -1, 3)), out.pose)
                 rows[key]["written"].append(out.landmarks.double().numpy())
                 rows[key]["projected"].append(proj.double().numpy())
-                rows[key]["rmse"] += [_similarity_rmse(v, g) for v, g in zip(out.vertices.double().numpy(), gv)]
+                pred = out.vertices.double().numpy()
+                rows[key]["rmse"] += [_similarity_rmse(v, g) for v, g in zip(pred, gv)]
+                rows[key]["lm3d"] += [_inner_landmark_error(v, g, ids) for v, g in zip(pred, gv)]
     gt = np.concatenate(gts)
     print(f"{ckpt}: {len(gt)} {args.split} images scored, 0 skipped")
-    print("| mesh | written NME iod | projected NME iod | vertex RMSE after a similarity |")
-    print("| --- | ---: | ---: | ---: |")
+    base = float(np.mean(baseline))
+    print(f"mean shape: inner 3D landmark error {base * 100:.2f} % of the outer-eye-corner distance")
+    print("| mesh | written NME iod | projected NME iod | vertex RMSE after a similarity "
+          "| inner 3D landmark error (ratio to the mean shape) |")
+    print("| --- | ---: | ---: | ---: | ---: |")
     for key, r in rows.items():
         w = landmark_errors(np.concatenate(r["written"]), gt)["nme_iod"].mean() * 100
         p = landmark_errors(np.concatenate(r["projected"]), gt)["nme_iod"].mean() * 100
-        print(f"| {key} | {w:.2f} | {p:.2f} | {np.mean(r['rmse']):.4f} |")
+        lm = float(np.mean(r["lm3d"]))
+        print(f"| {key} | {w:.2f} | {p:.2f} | {np.mean(r['rmse']):.4f} | {lm * 100:.2f} ({lm / base:.3f}) |")
     return 0
 
 

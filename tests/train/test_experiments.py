@@ -144,11 +144,12 @@ def test_demo_uses_the_transfer_world_and_augmentation_at_a_smaller_budget(tmp_p
         assert cfg.data.augment.context_p > 0
     assert check_refine(OmegaConf.to_container(demo.model.predict_refine)) == {"passes": 1, "context": 1.0, "tol": None}
     assert check_refine(OmegaConf.to_container(transfer.model.predict_refine)) == {"passes": 6, "context": 1.0, "tol": 0.01}
-    # transfer's head is good enough for a weaker mesh-fit prior than the default; demo keeps the defaults
+    # transfer's head is good enough for a weaker mesh-fit prior and a wider shape space than the
+    # default; demo keeps the defaults
     from cariface.model.input_spec import check_fit_settings
 
     assert check_fit_settings(OmegaConf.to_container(demo.model.predict_mesh_fit)) == {}
-    assert check_fit_settings(OmegaConf.to_container(transfer.model.predict_mesh_fit)) == {"regulariser": 100.0}
+    assert check_fit_settings(OmegaConf.to_container(transfer.model.predict_mesh_fit)) == {"regulariser": 30.0, "directions": 160}
     # the landmark weight switches half-way, as in the paper's schedule
     for cfg in (demo, transfer):
         assert cfg.callbacks.lambda_schedule.switch_step == cfg.trainer.max_steps // 2

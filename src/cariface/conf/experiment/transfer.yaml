@@ -2,9 +2,9 @@
 # The synthetic-only recipe for real caricatures at a 2-hour budget on a 2-core CPU: demo's world
 # (data=sim2real) and network at 12,000 samples and 6,500 steps, the landmark head's own contour,
 # context masks on half the crops; recommended to the Predictor: refinement passes until the crop
-# settles, and a weaker prior for the mesh consistency step than the default (chosen on this
-# recipe's synthetic validation split, docs/predict.md). The real dev set is logged as real/* at
-# every validation (callbacks.real_transfer).
+# settles, and a mesh consistency step with a weaker prior and more shape directions than the
+# default (chosen on this recipe's synthetic validation split, docs/predict.md). The real dev
+# set is logged as real/* at every validation (callbacks.real_transfer).
 #   python -m cariface.train +experiment=transfer      Figures and the runs behind each setting: docs/sim2real.md
 defaults:
   - override /data: sim2real
@@ -33,7 +33,8 @@ model:
     context: 1.0
     tol: 0.01
   predict_mesh_fit:
-    regulariser: 100.0
+    regulariser: 30.0
+    directions: 160
   pca:
     max_meshes: 1000
   optimizer:
