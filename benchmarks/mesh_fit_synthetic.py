@@ -25,7 +25,12 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
-from cariface.eval.mesh3d import EYE_CORNERS, INNER, fit_similarity
+from cariface.eval.mesh3d import (
+    INNER,
+    MeshReference,
+    align_to_reference,
+    fit_similarity,
+)
 from cariface.eval.metrics import landmark_errors
 from cariface.geometry.camera import project
 from cariface.inference.consistency import MeshConsistency
@@ -39,12 +44,12 @@ def _similarity_rmse(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def _inner_landmark_error(a: np.ndarray, b: np.ndarray, ids: np.ndarray) -> float:
-    """Mean 3D distance of the inner landmarks of (V, 3) mesh ``a`` from those of ``b`` after the
-    similarity fitted on them, over ``b``'s outer-eye-corner distance (the real score's lm3d)."""
-    inner = ids[INNER]
-    moved = fit_similarity(a[inner], b[inner]).apply(a[inner])
-    unit = np.linalg.norm(b[ids[EYE_CORNERS[0]]] - b[ids[EYE_CORNERS[1]]])
-    return float(np.linalg.norm(moved - b[inner], axis=1).mean() / unit)
+    """The real score's lm3d of (V, 3) mesh ``a`` against (V, 3) mesh ``b`` as the reference (same
+    topology and landmark ids): the alignment and unit of :mod:`cariface.eval.mesh3d`, without its
+    surface term."""
+    ref = MeshReference("truth", b, np.zeros((0, 3), dtype=np.int64), ids, np.zeros(len(b), dtype=bool))
+    aligned, _ = align_to_reference(a, ids, ref)
+    return float(np.linalg.norm(aligned[ids[INNER]] - ref.landmarks[INNER], axis=1).mean() / ref.unit)
 
 
 def main(argv: list[str] | None = None) -> int:
